@@ -18,6 +18,15 @@ def builtin_object(name: str) -> Path:
     return path
 
 
+def compose(name: str, overrides: list[str]):
+    """The config ``python -m rgbtrack.<name>`` would see with these overrides (Hydra's compose API)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return hydra_compose(config_name=name, overrides=overrides)
+
+
 def fail(prog: str, error: BaseException) -> None:
     """Exit with one line naming the problem instead of a traceback."""
     msg = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__

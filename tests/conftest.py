@@ -8,17 +8,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
-from rgbtrack.cli import CONF_DIR
+from rgbtrack.cli import compose
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def compose_config(name: str, overrides: list[str]):
-    """The config a CLI would see with these overrides (Hydra's compose API, no run dir)."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name=name, overrides=overrides)
+compose_config = compose
 
 
 def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -> subprocess.CompletedProcess:

@@ -1,0 +1,55 @@
+# python -m rgbtrack.train model=refiner|scorer data=DIR out=RUNDIR size=cpu|full trainer=cpu|gpu|ddp
+#   train.max_steps=N [any other key below]; a RUNDIR that holds a checkpoint is resumed.
+defaults:
+  - model: refiner
+  - size: cpu
+  - trainer: cpu
+  - override hydra/job_logging: stdout
+  - _self_
+
+data: data/gen        # a gen_data BOP folder (train_pbr/)
+out: runs/${model.kind}
+seed: 0
+obj_ids: null         # objects to train on (BOP obj_id list); null = all in data
+renderer: mujoco      # backend that renders the crop cache and validation crops
+progress: true
+
+train:
+  max_steps: 3000
+  batch_size: 16        # crop pairs per step and process (the scorer's groups: batch_size / group_size)
+  lr: 1.0e-3
+  min_lr_frac: 0.05     # cosine decay to lr * min_lr_frac at max_steps
+  warmup_steps: 100
+  weight_decay: 0.0
+  grad_clip: 1.0
+  log_every: 20
+  val_every: 500
+  ckpt_every: 500
+  image_every: 500
+  keep_checkpoints: 3   # step_*.pt files kept besides last.pt and best.pt
+
+cache:
+  per_instance: null    # hypotheses (refiner) or groups (scorer) rendered per object instance; null = model's
+  min_visib: 0.3        # instances less visible than this are skipped
+  val_fraction: 0.1     # scenes held out for validation
+  val_instances: 64
+
+augment:
+  p_color: 0.8
+  brightness: 0.3
+  contrast: 0.3
+  saturation: 0.3
+  p_blur: 0.3
+  blur_sigma: [0.3, 1.5]
+  p_noise: 0.5
+  noise_std: 0.03
+  p_patches: 0.4
+  max_patches: 3
+  patch_frac: [0.1, 0.35]
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,1 @@
+"""Evaluation: pose error functions (bop_toolkit signatures)."""

@@ -1,0 +1,146 @@
+"""FoundationPose's pose refiner: a crop pair in, a camera-frame pose update out.
+
+The rotation step is applied on the left (camera frame): ``R+ = dR @ R``. The translation step has two
+parametrisations (``trans_rep``):
+
+- "radius" (FoundationPose): ``t+ = t + out * radius``. With depth in the inputs the network can see how
+  far off the depth is in metres; from RGB alone it cannot, because the crop is scaled by the hypothesis
+  depth, so the same image pair stands for a 5x larger metric step at 1.5 m than at 0.3 m.
+- "image" (DeepIM / MegaPose style, scale-invariant, the RGB-only default): the first two outputs move the
+  projected centre by ``out_xy * radius / z`` in normalised image coordinates (a fixed fraction of the crop)
+  and the third scales the depth, ``z+ = z * exp(out_z * DEPTH_UNIT)``.
+
+``decoded_rotation`` is the one decoding of the raw rotation output, shared by the pose update and the loss.
+"""
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from rgbtrack.geometry.se3 import (
+    _check_shape,
+    axis_angle_to_matrix,
+    make_T,
+    matrix_to_axis_angle,
+    rotation_6d_to_matrix,
+)
+from rgbtrack.models.trunk import PairEncoder
+
+ROT_REPS = {"axis_angle": 3, "6d": 6}
+TRANS_REPS = ("radius", "image")
+DEPTH_UNIT = 0.1  # an "image" z output of 1 is a depth ratio of exp(0.1), ~10 %
+
+
+def _check_trans_rep(trans_rep):
+    if trans_rep not in TRANS_REPS:
+        raise ValueError(f"trans_rep must be one of {list(TRANS_REPS)}, got {trans_rep!r}")
+
+
+def _rot_dim(rot_rep):
+    if rot_rep not in ROT_REPS:
+        raise ValueError(f"rot_rep must be one of {sorted(ROT_REPS)}, got {rot_rep!r}")
+    return ROT_REPS[rot_rep]
+
+
+@dataclass
+class RefineOutput:
+    """Raw refiner outputs: trans (N, 3) (see trans_rep), rot (N, 3) axis-angle logits or (N, 6) 6D."""
+
+    trans: torch.Tensor
+    rot: torch.Tensor
+
+
+def _head(dim, heads, dropout, out_dim):
+    return nn.Sequential(
+        nn.TransformerEncoderLayer(dim, heads, dim_feedforward=dim, dropout=dropout, batch_first=True),
+        nn.Linear(dim, out_dim),
+    )
+
+
+class RefineNet(nn.Module):
+    """Pose refiner: PairEncoder, then a translation and a rotation transformer head, averaged over tokens.
+
+    forward(A (N, C_in, S, S) rendered at the current pose, B (N, C_in, S, S) observed) -> RefineOutput.
+    """
+
+    def __init__(
+        self,
+        width: float = 1.0,
+        in_channels: int = 6,
+        rot_rep: str = "axis_angle",
+        heads: int = 4,
+        dropout: float = 0.0,
+    ):
+        super().__init__()
+        rot_dim = _rot_dim(rot_rep)
+        self.rot_rep = rot_rep
+        self.encoder = PairEncoder(width, in_channels)
+        self.trans_head = _head(self.encoder.dim, heads, dropout, 3)
+        self.rot_head = _head(self.encoder.dim, heads, dropout, rot_dim)
+
+    def forward(self, A, B) -> RefineOutput:
+        tokens = self.encoder(A, B)
+        return RefineOutput(trans=self.trans_head(tokens).mean(1), rot=self.rot_head(tokens).mean(1))
+
+
+def _radius(radius, like):
+    """radius: float or (N,) -> (N, 1) or (1, 1) tensor on ``like``'s device and dtype."""
+    return torch.as_tensor(radius, dtype=like.dtype, device=like.device).reshape(-1, 1)
+
+
+def decoded_rotation(out: RefineOutput, rot_rep: str, rot_normalizer: float):
+    """The rotation step the network output stands for.
+
+    axis_angle -> (N, 3) rotation vector tanh(rot) * rot_normalizer (radians, each component bounded);
+    6d -> (N, 3, 3) matrix by Gram-Schmidt of the two rows.
+    """
+    rot = _check_shape(out.rot, ("N", _rot_dim(rot_rep)), "out.rot")
+    if rot_rep == "axis_angle":
+        return torch.tanh(rot) * rot_normalizer
+    return rotation_6d_to_matrix(rot)
+
+
+def apply_refine(T_cam_obj, out: RefineOutput, radius, rot_rep: str, rot_normalizer: float,
+                 trans_rep: str = "radius"):
+    """Apply a refiner step in the camera frame: translation per ``trans_rep`` (module doc), R+ = dR @ R.
+
+    T_cam_obj: (N, 4, 4), radius: (N,) or float metres (mesh radius) -> (N, 4, 4). Differentiable.
+    """
+    _check_trans_rep(trans_rep)
+    T = _check_shape(T_cam_obj, ("N", 4, 4), "T_cam_obj")
+    trans = _check_shape(out.trans, (T.shape[0], 3), "out.trans")
+    dR = decoded_rotation(out, rot_rep, rot_normalizer)
+    if rot_rep == "axis_angle":
+        dR = axis_angle_to_matrix(dR)
+    t, r = T[:, :3, 3], _radius(radius, trans)
+    if trans_rep == "radius":
+        t_new = t + trans * r
+    else:
+        z = t[:, 2:3]
+        z_new = z * torch.exp(trans[:, 2:3] * DEPTH_UNIT)
+        t_new = torch.cat([(t[:, :2] / z + trans[:, :2] * r / z) * z_new, z_new], 1)
+    return make_T(dR @ T[:, :3, :3], t_new)
+
+
+def refine_targets(T_in, T_gt, radius, rot_rep: str, trans_rep: str = "radius"):
+    """What ``decoded_rotation`` and ``out.trans`` should equal for ``apply_refine`` to land on T_gt.
+
+    T_in, T_gt: (N, 4, 4) torch, radius: (N,) or float -> trans_target (N, 3) (``(t_gt - t_in) / radius`` for
+    "radius"; image shift and log depth ratio for "image") and rot_target: the camera-frame step
+    R_gt R_in^T, as a (N, 3) rotation vector in radians for axis_angle (reachable only where every
+    component is below the rot_normalizer) or a (N, 3, 3) matrix for 6d.
+    """
+    _rot_dim(rot_rep)
+    _check_trans_rep(trans_rep)
+    T_in = _check_shape(T_in, ("N", 4, 4), "T_in")
+    T_gt = _check_shape(T_gt, (T_in.shape[0], 4, 4), "T_gt")
+    t_in, t_gt, r = T_in[:, :3, 3], T_gt[:, :3, 3], _radius(radius, T_in)
+    if trans_rep == "radius":
+        trans_target = (t_gt - t_in) / r
+    else:
+        z_in, z_gt = t_in[:, 2:3], t_gt[:, 2:3]
+        xy = (t_gt[:, :2] / z_gt - t_in[:, :2] / z_in) * z_in / r
+        trans_target = torch.cat([xy, torch.log(z_gt / z_in) / DEPTH_UNIT], 1)
+    dR = T_gt[:, :3, :3] @ T_in[:, :3, :3].transpose(-1, -2)
+    return trans_target, matrix_to_axis_angle(dR) if rot_rep == "axis_angle" else dR

@@ -1,0 +1,101 @@
+"""FoundationPose's shared pair encoder: two crops in, a sequence of tokens out.
+
+Channel counts are FoundationPose's (64, 128, 256, 512) scaled by ``width``; width 1.0 is the published
+network. Convolutions keep their bias ahead of BatchNorm as FoundationPose's layers do, so the two networks
+hold the same tensors layer for layer.
+"""
+
+import math
+
+import torch
+from torch import nn
+
+from rgbtrack.geometry.se3 import _check_shape
+
+
+def _channels(c, width):
+    """``c`` scaled by ``width``, at least 8 so that tiny widths still give usable layers."""
+    return max(8, round(c * width))
+
+
+def _conv_bn_relu(c_in, c_out, kernel_size, stride):
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, kernel_size, stride, padding=(kernel_size - 1) // 2),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+def sinusoidal_embedding(n, dim, device=None, dtype=torch.float32):
+    """Transformer sine/cosine code over token index: (n, dim), sin on even and cos on odd channels."""
+    position = torch.arange(n, device=device, dtype=torch.float64)[:, None]
+    freq = torch.exp(torch.arange(0, dim, 2, device=device, dtype=torch.float64) * (-math.log(10000.0) / dim))
+    pe = torch.zeros(n, dim, device=device, dtype=torch.float64)
+    pe[:, 0::2] = torch.sin(position * freq)
+    pe[:, 1::2] = torch.cos(position * freq[: dim // 2])
+    return pe.to(dtype)
+
+
+class ResBlock(nn.Module):
+    """Basic residual block: conv3x3-BN-ReLU-conv3x3-BN plus identity, then ReLU. (N, c, H, W) -> same."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c, c, 3, padding=1)
+        self.bn1 = nn.BatchNorm2d(c)
+        self.conv2 = nn.Conv2d(c, c, 3, padding=1)
+        self.bn2 = nn.BatchNorm2d(c)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x):
+        out = self.relu(self.bn1(self.conv1(x)))
+        return self.relu(self.bn2(self.conv2(out)) + x)
+
+
+class PairEncoder(nn.Module):
+    """Encode crop pairs into tokens: A, B (N, C_in, S, S) -> (N, (S/8)^2, dim), dim = round(512 * width).
+
+    A and B share the first stage (stacked on the batch axis, so BatchNorm sees both), are concatenated on
+    channels, and go through a joint stage at 1/8 resolution. Tokens carry a fixed sinusoidal positional
+    code over the row-major token index, as FoundationPose's.
+    """
+
+    def __init__(self, width: float = 1.0, in_channels: int = 6):
+        super().__init__()
+        c1, c2, c3 = _channels(64, width), _channels(128, width), _channels(512, width)
+        self.in_channels = in_channels
+        self.dim = c3
+        self.encode_single = nn.Sequential(
+            _conv_bn_relu(in_channels, c1, 7, 2),
+            _conv_bn_relu(c1, c2, 3, 2),
+            ResBlock(c2),
+            ResBlock(c2),
+        )
+        self.encode_pair = nn.Sequential(
+            ResBlock(2 * c2),
+            ResBlock(2 * c2),
+            _conv_bn_relu(2 * c2, c3, 3, 2),
+            ResBlock(c3),
+            ResBlock(c3),
+        )
+        # Sized for a 160 crop (400 tokens) and regrown on demand; not persistent, so checkpoints stay
+        # independent of the crop sizes seen.
+        self.register_buffer("pos_embed", sinusoidal_embedding(400, self.dim), persistent=False)
+
+    def _positions(self, n, like):
+        if self.pos_embed.shape[0] < n:
+            self.pos_embed = sinusoidal_embedding(n, self.dim, like.device)
+        return self.pos_embed[:n].to(like.dtype)
+
+    def forward(self, A, B):
+        """A, B: (N, C_in, S, S) -> tokens (N, (S/8)^2, dim)."""
+        A = _check_shape(A, ("N", self.in_channels, "H", "W"), "A")
+        B = _check_shape(B, tuple(A.shape), "B")
+        h, w = A.shape[-2:]
+        if h % 8 or w % 8:
+            raise ValueError(f"crop size must be divisible by 8 (three stride-2 stages), got {h}x{w}")
+        n = A.shape[0]
+        x = self.encode_single(torch.cat([A, B], 0))
+        x = self.encode_pair(torch.cat([x[:n], x[n:]], 1))
+        tokens = x.flatten(2).transpose(1, 2)
+        return tokens + self._positions(tokens.shape[1], tokens)

@@ -1,0 +1,333 @@
+"""The training loop: Adam with warm-up and cosine decay, clipping, AMP, DDP, atomic checkpoints, exact resume.
+
+Every step is a function of (seed, step, weights): the batch rows and the augmentation draws are seeded
+by the step, so a resumed run repeats an uninterrupted one bit for bit.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+import random
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.models.bundle import ModelEntry, build_net, save_bundle
+from rgbtrack.models.info import count_parameters, describe
+from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.tasks import make_batch
+
+log = logging.getLogger(__name__)
+
+
+class TrainError(ValueError):
+    """The run cannot start or resume as asked."""
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """cfg.train: steps, optimiser and schedule, and how often to log, validate and checkpoint."""
+
+    max_steps: int
+    batch_size: int
+    lr: float
+    min_lr_frac: float = 0.05
+    warmup_steps: int = 100
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    log_every: int = 20
+    val_every: int = 500
+    ckpt_every: int = 500
+    image_every: int = 500
+    keep_checkpoints: int = 3
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """cfg.trainer: device, precision (bf16 | fp16 | fp32) and distribution."""
+
+    device: str = "cpu"
+    precision: str = "fp32"
+    distributed: bool = False
+    threads: int | None = None
+
+
+def lr_factor(step: int, warmup: int, max_steps: int, min_frac: float) -> float:
+    """Linear warm-up to 1, then cosine decay to min_frac at max_steps."""
+    if step < warmup:
+        return (step + 1) / warmup
+    p = min(1.0, (step - warmup) / max(1, max_steps - warmup))
+    return min_frac + (1 - min_frac) * 0.5 * (1 + math.cos(math.pi * p))
+
+
+def _step_generator(seed: int, step: int, rank: int) -> torch.Generator:
+    return torch.Generator().manual_seed(int(np.random.default_rng([seed, step, rank]).integers(2**62)))
+
+
+def step_rows(n_items: int, batch: int, seed: int, step: int, rank: int, world: int) -> np.ndarray:
+    """This process's cache rows at ``step``: one seeded draw for all processes, sliced by rank."""
+    n = batch * world
+    rows = np.random.default_rng([seed, step]).choice(n_items, size=n, replace=n_items < n)
+    return np.sort(rows[rank::world][:batch])
+
+
+class Trainer:
+    """Trains one network of a task on a crop cache; rank 0 validates, logs and checkpoints.
+
+    Args:
+        task: RefinerTask or ScorerTask.
+        net: constructor arguments of the network.
+        cache: the training cache (see samples.load_cache).
+        run_dir: checkpoints/, tb/ and bundle.pt go here.
+        val: (frames, objects, renderer factory) for validation, or None.
+        provenance: written into the bundle (data folder, config...).
+    """
+
+    def __init__(self, task, net: dict, cache: dict[str, np.ndarray], run_dir: Path, loop: LoopSettings,
+                 hw: Hardware, augment: AugmentSpec | None, seed: int, val=None, provenance: dict | None = None,
+                 progress: bool = True):
+        self.task, self.net_args, self.cache = task, dict(net), cache
+        self.run_dir, self.loop, self.hw, self.augment, self.seed = Path(run_dir), loop, hw, augment, seed
+        self.val, self.provenance, self.progress = val, dict(provenance or {}), progress
+        self.rank, self.world = 0, 1
+        if hw.distributed and dist.is_available() and dist.is_initialized():
+            self.rank, self.world = dist.get_rank(), dist.get_world_size()
+        self.device = torch.device(hw.device)
+        torch.manual_seed(seed)  # the initial weights are part of the run's seed
+        self.model = build_net(task.kind, net).to(self.device, memory_format=torch.channels_last)
+        self.ddp = None
+        if self.world > 1:
+            self.ddp = torch.nn.parallel.DistributedDataParallel(self.model)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=loop.lr, weight_decay=loop.weight_decay)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, lambda s: lr_factor(s, loop.warmup_steps, loop.max_steps, loop.min_lr_frac))
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=hw.precision == "fp16")
+        self.step = 0
+        self.best: dict | None = None
+        self.last_val: dict | None = None
+        self._renderer = None
+
+    # ---- checkpoints ------------------------------------------------------------------------------------
+
+    @property
+    def ckpt_dir(self) -> Path:
+        return self.run_dir / "checkpoints"
+
+    def _state(self) -> dict:
+        return {
+            "kind": self.task.kind, "net": self.net_args, "step": self.step, "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(),
+            "scaler": self.scaler.state_dict(), "best": self.best, "last_val": self.last_val,
+            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+        }
+
+    def save_checkpoint(self, best: bool = False) -> None:
+        buf = io.BytesIO()
+        torch.save(self._state(), buf)
+        data = buf.getvalue()
+        write_bytes_atomic(self.ckpt_dir / f"step_{self.step:07d}.pt", data)
+        write_bytes_atomic(self.ckpt_dir / "last.pt", data)
+        if best:
+            write_bytes_atomic(self.ckpt_dir / "best.pt", data)
+        old = sorted(self.ckpt_dir.glob("step_*.pt"))[: -self.loop.keep_checkpoints or None]
+        for p in old:
+            p.unlink(missing_ok=True)
+
+    def resume(self) -> bool:
+        """Load ``checkpoints/last.pt`` when the run folder has one; refuse a run of another network."""
+        path = self.ckpt_dir / "last.pt"
+        if not path.is_file():
+            return False
+        try:
+            st = torch.load(path, map_location=self.device, weights_only=False)
+        except Exception as e:  # noqa: BLE001 - any unpickling failure means the same thing here
+            raise TrainError(f"{path}: corrupt checkpoint ({type(e).__name__}); delete it to restart") from None
+        if st.get("kind") != self.task.kind or st.get("net") != self.net_args:
+            raise TrainError(f"{self.run_dir} holds a {st.get('kind')} run with network {st.get('net')}; "
+                             f"use another out= for {self.task.kind} {self.net_args}")
+        self.model.load_state_dict(st["model"])
+        self.opt.load_state_dict(st["optimizer"])
+        self.sched.load_state_dict(st["scheduler"])
+        self.scaler.load_state_dict(st["scaler"])
+        self.step, self.best, self.last_val = st["step"], st["best"], st["last_val"]
+        torch.set_rng_state(st["rng"]["torch"])
+        np.random.set_state(st["rng"]["numpy"])
+        random.setstate(st["rng"]["python"])
+        return True
+
+    # ---- one step ---------------------------------------------------------------------------------------
+
+    def _autocast(self):
+        if self.hw.precision == "fp32":
+            return nullcontext()
+        dtype = torch.bfloat16 if self.hw.precision == "bf16" else torch.float16
+        return torch.autocast(self.device.type, dtype=dtype)
+
+    def batch_at(self, step: int):
+        """This process's batch of ``step``: seeded rows of the cache, augmented with seeded draws."""
+        rows = step_rows(len(self.cache["rgb_A"]), self.items_per_step, self.seed, step, self.rank, self.world)
+        g = _step_generator(self.seed, step, self.rank)
+        return make_batch(self.cache, rows, self.task.inputs, self.augment, g, self.device)
+
+    def optimize(self, batch) -> dict[str, float]:
+        """One forward, backward and optimiser step on a batch already in memory."""
+        model = self.ddp or self.model
+        model.train()
+        with self._autocast():
+            loss, parts = self.task.loss(model, batch)
+        self.opt.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.unscale_(self.opt)
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.loop.grad_clip)
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        self.sched.step()
+        return {"loss": float(loss.detach()), "grad_norm": float(gnorm), **{k: float(v) for k, v in parts.items()}}
+
+    def train_step(self) -> dict[str, float]:
+        batch = self.batch_at(self.step)
+        logs = self.optimize(batch)
+        self.step += 1
+        self._last_batch = batch
+        return logs
+
+    @property
+    def items_per_step(self) -> int:
+        return max(1, self.loop.batch_size // self.cache["rgb_A"].shape[1])
+
+    # ---- validation and logging (rank 0) ----------------------------------------------------------------
+
+    def renderer(self):
+        if self._renderer is None:
+            frames, objects, make = self.val
+            self._renderer = make()
+        return self._renderer
+
+    def validate(self) -> dict[str, float]:
+        frames, objects, _ = self.val
+        self.model.eval()
+        with torch.no_grad():
+            m = self.task.validate(self.model, frames, objects, self.renderer(), self.seed, self.device)
+        self.model.train()
+        return {k: float(v) for k, v in m.items()}
+
+    def _log_images(self, tb) -> None:
+        b = self._last_batch
+        k = min(8, len(b.A))
+        grid = torch.cat([b.A[:k, :3], b.B[:k, :3]], 0).float().cpu().clamp(0, 1)
+        tb.add_images("crops/rendered_A_top_observed_B_bottom", grid, self.step)
+        if self.val is not None and self.task.kind == "refiner":
+            tb.add_image("val/before_after", self.task.overlays(self.model, *self.val[:2], self.renderer(),
+                                                                 self.seed, self.device), self.step,
+                         dataformats="HWC")
+
+    def fit(self) -> dict:
+        """Train to max_steps (resuming if possible), then write bundle.pt; returns the final metrics."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        lead = self.rank == 0
+        resumed = self.resume()
+        tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step) if lead else None
+        if lead:
+            crop = self.task.inputs["crop_size"]
+            gs = self.cache["rgb_A"].shape[1] if self.task.kind == "scorer" else None
+            self.provenance["model"] = describe(self.model, crop, self.net_args["in_channels"], gs)
+            log.info("%s%s; %d cache items; %d processes", self.provenance["model"],
+                     f"; resumed at step {self.step}" if resumed else "", len(self.cache["rgb_A"]), self.world)
+        bar = tqdm(total=self.loop.max_steps, initial=self.step, desc=f"train {self.task.kind}", unit="step",
+                   disable=not (lead and self.progress))
+        t0, s0 = time.perf_counter(), self.step
+        while self.step < self.loop.max_steps:
+            logs = self.train_step()
+            bar.update(1)
+            bar.set_postfix(loss=f"{logs['loss']:.4f}")
+            if not lead:
+                continue
+            done = self.step == self.loop.max_steps
+            if self.step % self.loop.log_every == 0 or done:
+                for k, v in logs.items():
+                    tb.add_scalar(f"train/{k}", v, self.step)
+                tb.add_scalar("train/lr", self.sched.get_last_lr()[0], self.step)
+                tb.add_scalar("train/samples_per_s",
+                              (self.step - s0) * self.loop.batch_size * self.world / (time.perf_counter() - t0),
+                              self.step)
+            if self.step % self.loop.image_every == 0 or done:
+                self._log_images(tb)
+            is_best = False
+            if self.val is not None and (self.step % self.loop.val_every == 0 or done):
+                self.last_val = self.validate()
+                for k, v in self.last_val.items():
+                    tb.add_scalar(f"val/{k}", v, self.step)
+                is_best = self.task.better(self.last_val, self.best)
+                if is_best:
+                    self.best = {"step": self.step, **self.last_val}
+                log.info("step %d val %s", self.step, {k: round(v, 4) for k, v in self.last_val.items()})
+            if self.step % self.loop.ckpt_every == 0 or done or is_best:
+                self.save_checkpoint(best=is_best)
+        bar.close()
+        if self.world > 1:
+            dist.barrier()
+        if lead:
+            tb.flush()
+            tb.close()
+            self.export_bundle()
+        return {"step": self.step, "best": self.best, "last_val": self.last_val}
+
+    def export_bundle(self) -> Path:
+        """RUNDIR/bundle.pt with the best validated weights (the last ones without validation)."""
+        best_path = self.ckpt_dir / "best.pt"
+        state = (torch.load(best_path, map_location="cpu", weights_only=False)["model"] if best_path.is_file()
+                 else self.model.state_dict())
+        prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
+                "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
+        entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
+                           provenance=_plain(prov))
+        return save_bundle(self.run_dir / "bundle.pt", {self.task.kind: entry})
+
+
+def _plain(x):
+    """Numbers, strings, lists and dicts only (a bundle loads with weights_only=True)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, (np.generic,)):
+        return x.item()
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return x
+    return str(x)
+
+
+def init_distributed(hw: Hardware) -> Hardware:
+    """Join the torchrun process group (gloo on the CPU, NCCL on CUDA) and pick this process's device."""
+    device = hw.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise TrainError("trainer asks for CUDA but torch sees no GPU (use trainer=cpu)")
+    if hw.distributed:
+        if "RANK" not in os.environ:
+            raise TrainError("trainer=ddp needs torchrun: torchrun --nproc_per_node=N -m rgbtrack.train ...")
+        if not dist.is_initialized():
+            dist.init_process_group(backend="nccl" if device == "cuda" else "gloo")
+        if device == "cuda":
+            local = int(os.environ.get("LOCAL_RANK", 0))
+            torch.cuda.set_device(local)
+            device = f"cuda:{local}"
+    threads = hw.threads
+    if threads is None and device == "cpu":
+        world = int(os.environ.get("WORLD_SIZE", 1)) if hw.distributed else 1
+        threads = max(1, (os.cpu_count() or 1) // world)
+    if threads:
+        torch.set_num_threads(threads)
+    return Hardware(device=device, precision=hw.precision, distributed=hw.distributed, threads=threads)

@@ -1,0 +1,262 @@
+"""Training samples from a gen_data BOP folder: object instances, pose hypotheses and the pre-rendered crop cache.
+
+On two cores there is no spare core to render while the network trains, so the crop pairs are rendered
+once into a cache (chunks written atomically, an interrupted build resumes) and training only reads
+them and augments the observed crops.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from rgbtrack.data.bop import BopDataset, BopFormatError
+from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
+from rgbtrack.data.mesh import ObjectModel, load_object
+from rgbtrack.data.synth.job import MANIFEST
+from rgbtrack.geometry.symmetry import symmetries_from_models_info
+from rgbtrack.infer.crops import crop_pairs
+from rgbtrack.train.perturb import closest_symmetric, perturb_poses, random_rotations, symmetric_rotation_error
+
+log = logging.getLogger(__name__)
+
+CACHE_DIR = "rgbtrack_cache"
+CACHE_VERSION = 1
+
+
+class TrainDataError(ValueError):
+    """The training data folder is missing, empty or inconsistent."""
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One visible object instance of one BOP frame."""
+
+    scene_id: int
+    im_id: int
+    gt_id: int
+    obj_id: int
+
+
+@dataclass(frozen=True)
+class HypothesisSpec:
+    """How the hypotheses of one training item are drawn around the ground truth (metres, degrees).
+
+    group_size 1 is a refiner item: one pose perturbed by up to trans_max and rot_max_deg. A scorer
+    item is a group: n_pos positives within pos_rot_max_deg (< positive_deg), n_near negatives
+    between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond that; all share
+    the translation noise trans_max, so rotation is what tells them apart.
+    """
+
+    group_size: int = 1
+    trans_max: tuple[float, float, float] = (0.02, 0.02, 0.05)
+    rot_max_deg: float = 20.0
+    n_pos: int = 1
+    n_near: int = 2
+    pos_rot_max_deg: float = 8.0
+    near_rot_max_deg: float = 45.0
+    positive_deg: float = 10.0
+
+
+def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: HypothesisSpec) -> np.ndarray:
+    """(group_size, 4, 4) hypotheses around the ground truth T_gt (4, 4), in random order for groups."""
+    if spec.group_size == 1:
+        return perturb_poses(T_gt[None], rng, spec.trans_max, np.deg2rad(spec.rot_max_deg))
+    n_far = spec.group_size - spec.n_pos - spec.n_near
+    if n_far < 0:
+        raise ValueError(f"group_size {spec.group_size} < n_pos + n_near = {spec.n_pos + spec.n_near}")
+    lo = np.deg2rad(spec.positive_deg * 1.5)
+    R = np.concatenate([
+        random_rotations(spec.n_pos, rng, np.deg2rad(spec.pos_rot_max_deg)),
+        random_rotations(spec.n_near, rng, np.deg2rad(spec.near_rot_max_deg), lo),
+        random_rotations(n_far, rng, np.pi, np.deg2rad(spec.near_rot_max_deg)),
+    ])
+    T = np.repeat(T_gt[None].astype(np.float64), spec.group_size, axis=0)
+    T[:, :3, :3] = R @ T[:, :3, :3]
+    T[:, :3, 3] += rng.uniform(-1.0, 1.0, size=(spec.group_size, 3)) * np.asarray(spec.trans_max)
+    return T[rng.permutation(spec.group_size)]
+
+
+# ---- the data folder ---------------------------------------------------------------------------------------
+
+
+def load_dataset_objects(data_dir: Path) -> dict[int, ObjectModel]:
+    """{obj_id: object} of a gen_data folder: the original meshes named in its manifest (textures kept),
+    else the BOP models (vertex colours, mm)."""
+    ds = BopDataset(data_dir)
+    manifest = data_dir / MANIFEST
+    objects: dict[int, ObjectModel] = {}
+    if manifest.is_file():
+        fp = json.loads(manifest.read_text())
+        for i, path in enumerate(fp.get("objects", [])):
+            if Path(path).is_file():
+                objects[i + 1] = load_object(path, units=fp.get("units", "auto"))
+    for obj_id in ds.models_info():
+        if obj_id not in objects:
+            path = ds.model_path(obj_id)
+            warnings.warn(f"{path}: original mesh not found, training renders the BOP model (vertex colours)",
+                          stacklevel=2)
+            objects[obj_id] = load_object(path, units="mm")
+    return objects
+
+
+def list_instances(ds: BopDataset, scene_ids: list[int], obj_ids: list[int] | None, min_visib: float) -> list[Instance]:
+    """Instances of the wanted objects (None: all) that are at least min_visib visible."""
+    out = []
+    for s in scene_ids:
+        for im in ds.im_ids(s):
+            for g, (gt, info) in enumerate(zip(ds.gt(s, im), ds.gt_info(s, im), strict=True)):
+                if (obj_ids is None or gt.obj_id in obj_ids) and info.visib_fract >= min_visib:
+                    out.append(Instance(s, im, g, gt.obj_id))
+    return out
+
+
+def split_scenes(scene_ids: list[int], val_fraction: float) -> tuple[list[int], list[int]]:
+    """(train, val) scene ids: the last ceil(val_fraction * n) scenes (at least one) are held out."""
+    if len(scene_ids) < 2:
+        raise TrainDataError(f"need at least 2 scenes to hold one out for validation, have {len(scene_ids)}")
+    n_val = min(len(scene_ids) - 1, max(1, int(np.ceil(val_fraction * len(scene_ids)))))
+    return scene_ids[:-n_val], scene_ids[-n_val:]
+
+
+# ---- the pre-rendered cache ----------------------------------------------------------------------------------
+
+FIELDS = ("rgb_A", "depth_A", "rgb_B", "depth_B", "K_crop", "T_hyp", "T_gt", "radius", "obj_id", "label", "ids")
+
+
+@dataclass(frozen=True)
+class CacheSpec:
+    """Everything that decides the cache's content (its hash names the cache folder)."""
+
+    scene_ids: tuple[int, ...]
+    obj_ids: tuple[int, ...] | None
+    min_visib: float
+    per_instance: int
+    crop_size: int
+    crop_ratio: float
+    hypotheses: HypothesisSpec
+    seed: int
+    with_depth: bool = False
+    chunk_instances: int = 256
+
+    def key(self) -> str:
+        blob = json.dumps({"v": CACHE_VERSION, **asdict(self)}, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _symmetries(ds: BopDataset, obj_id: int) -> np.ndarray:
+    return symmetries_from_models_info(ds.models_info()[obj_id])
+
+
+def _item(renderer, objects, syms, frame, inst, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
+    gt = frame.gts[inst.gt_id]
+    obj = objects[inst.obj_id]
+    T_hyp = sample_hypotheses(gt.T_cam_obj, rng, spec.hypotheses)
+    depth = frame.depth if spec.with_depth else None
+    pairs = crop_pairs(renderer, inst.obj_id - 1, frame.rgb, depth, frame.camera.K, T_hyp, obj.radius,
+                       spec.crop_ratio, spec.crop_size)
+    rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], gt.T_cam_obj[:3, :3], syms)
+    return {
+        "rgb_A": pairs.rgb_A, "depth_A": pairs.depth_A.astype(np.float16),
+        "rgb_B": pairs.rgb_B, "depth_B": pairs.depth_B.astype(np.float16) if spec.with_depth else None,
+        "K_crop": pairs.K_crop, "T_hyp": T_hyp.astype(np.float32),
+        "T_gt": closest_symmetric(gt.T_cam_obj, T_hyp, syms).astype(np.float32),
+        "radius": np.float32(obj.radius), "obj_id": np.int32(inst.obj_id),
+        "label": rot_err < np.deg2rad(spec.hypotheses.positive_deg),
+        "ids": np.array([inst.scene_id, inst.im_id, inst.gt_id], np.int32),
+    }
+
+
+def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco", progress: bool = True) -> Path:
+    """Render the cache of ``spec`` under ``data_dir/rgbtrack_cache/<hash>`` unless it is complete; returns it.
+
+    Each chunk of instances is one .npz written atomically and seeded by (seed, chunk), so a rerun after
+    an interruption renders only the missing chunks and gives the same bytes.
+    """
+    from rgbtrack.render import make_renderer
+
+    out = data_dir / CACHE_DIR / spec.key()
+    meta_path = out / "meta.json"
+    if meta_path.is_file():
+        return out
+    t0 = time.perf_counter()
+    ds = BopDataset(data_dir)
+    instances = list_instances(ds, list(spec.scene_ids), None if spec.obj_ids is None else list(spec.obj_ids),
+                               spec.min_visib)
+    if not instances:
+        raise TrainDataError(f"{data_dir}: no instance of objects {spec.obj_ids} with visib_fract >= {spec.min_visib}")
+    objects = load_dataset_objects(data_dir)
+    renderer = make_renderer(renderer_backend)
+    renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
+    syms = {i: _symmetries(ds, i) for i in objects}
+    chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
+    bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc="cache", unit="inst", disable=not progress)
+    for c in todo:
+        rng = np.random.default_rng([spec.seed, c])
+        items = []
+        for inst in chunks[c]:
+            frame = ds.read_frame(inst.scene_id, inst.im_id)
+            items += [_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng)
+                      for _ in range(spec.per_instance)]
+            bar.update(1)
+        arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}
+        write_bytes_atomic(out / f"chunk_{c:05d}.npz", _npz_bytes(arrays))
+    bar.close()
+    write_json_atomic(meta_path, {"version": CACHE_VERSION, "spec": asdict(spec), "chunks": len(chunks),
+                                  "items": len(instances) * spec.per_instance, "data": str(data_dir),
+                                  "build_seconds": round(time.perf_counter() - t0, 1)})
+    return out
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def load_cache(cache_dir: Path) -> dict[str, np.ndarray]:
+    """All chunks of a complete cache, concatenated: {field: (N, L, ...) array} (radius, obj_id, ids: (N, ...)).
+
+    depth_B is there only for caches built with_depth."""
+    meta = json.loads((cache_dir / "meta.json").read_text())
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
+    for c in range(meta["chunks"]):
+        path = cache_dir / f"chunk_{c:05d}.npz"
+        try:
+            with np.load(path) as z:
+                for k in FIELDS:
+                    if k in z.files or k != "depth_B":
+                        parts[k].append(z[k])
+        except (OSError, ValueError, KeyError) as e:
+            raise TrainDataError(f"{path}: unreadable cache chunk ({e}); delete {cache_dir} to rebuild it") from None
+    return {k: np.concatenate(v) for k, v in parts.items() if v}
+
+
+def cache_nbytes(cache: dict[str, np.ndarray]) -> int:
+    return sum(a.nbytes for a in cache.values())
+
+
+def check_data_dir(data_dir: Path) -> BopDataset:
+    """The dataset, or a one-line error when ``data_dir`` is not a gen_data BOP folder."""
+    if not data_dir.is_dir():
+        raise TrainDataError(f"{data_dir}: data folder not found (make one with python -m rgbtrack.gen_data)")
+    ds = BopDataset(data_dir)
+    try:
+        if not ds.scene_ids():
+            raise TrainDataError(f"{data_dir}: no scenes in train_pbr/")
+        ds.models_info()
+    except BopFormatError as e:
+        raise TrainDataError(f"{data_dir}: not a BOP folder ({e})") from None
+    return ds

@@ -1,0 +1,209 @@
+"""What differs between training the refiner and the scorer: batches, loss, validation metrics.
+
+The loop (``rgbtrack.train.loop``) is shared; a task turns cache rows into network inputs, computes
+the loss, and validates on held-out frames by running the network as inference does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.mesh import ObjectModel
+from rgbtrack.eval.pose_error import adds
+from rgbtrack.geometry.symmetry import symmetries_from_models_info
+from rgbtrack.infer.predictors import PoseRefiner, PoseScorer
+from rgbtrack.models.inputs import pair_inputs
+from rgbtrack.models.refiner import decoded_rotation, refine_targets
+from rgbtrack.train.augment import AugmentSpec, augment_rgb
+from rgbtrack.train.losses import pairwise_hinge, refiner_loss
+from rgbtrack.train.perturb import symmetric_rotation_error
+from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
+
+
+@dataclass
+class PairBatch:
+    """N = items x group_size crop pairs: A, B (N, C, S, S); T_hyp, T_gt (N, 4, 4); radius (N,); label (N,)."""
+
+    A: torch.Tensor
+    B: torch.Tensor
+    T_hyp: torch.Tensor
+    T_gt: torch.Tensor
+    radius: torch.Tensor
+    label: torch.Tensor
+    group_size: int
+
+
+def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augment: AugmentSpec | None,
+               g: torch.Generator, device: torch.device) -> PairBatch:
+    """Cache rows ``idx`` -> network inputs; the observed crops are augmented with draws from ``g``."""
+    L = cache["rgb_A"].shape[1]
+
+    def rows(key: str) -> torch.Tensor:
+        a = cache[key][idx]
+        return torch.from_numpy(np.ascontiguousarray(a.reshape(len(idx) * L, *a.shape[2:])))
+
+    rgb_B = rows("rgb_B").permute(0, 3, 1, 2).float() / 255.0
+    if augment is not None:
+        rgb_B = augment_rgb(rgb_B, augment, g)
+    T_hyp = rows("T_hyp")
+    radius = torch.from_numpy(np.repeat(cache["radius"][idx], L)).float()
+    A, B = pair_inputs(
+        rows("rgb_A"), rows("depth_A").float(), rgb_B, rows("depth_B").float() if inputs["depth_input"] else None,
+        rows("K_crop"), T_hyp[:, :3, 3], radius, min_depth=inputs["min_depth"], validity=inputs["validity"],
+    )
+    return PairBatch(
+        A=A.to(device, memory_format=torch.channels_last), B=B.to(device, memory_format=torch.channels_last),
+        T_hyp=T_hyp.to(device), T_gt=rows("T_gt").to(device), radius=radius.to(device),
+        label=rows("label").to(device), group_size=L,
+    )
+
+
+@dataclass
+class ValFrame:
+    """A held-out frame and one object instance in it (its visible mask too), loaded once for validation."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_gt: np.ndarray
+    obj_id: int
+    symmetries: np.ndarray
+    points: np.ndarray
+    mask: np.ndarray
+
+
+def load_val_frames(ds: BopDataset, instances: list[Instance], objects: dict[int, ObjectModel], n: int,
+                    max_points: int = 1000) -> list[ValFrame]:
+    """Up to n instances spread evenly over the held-out scenes."""
+    pick = np.unique(np.linspace(0, len(instances) - 1, min(n, len(instances))).round().astype(int))
+    frames = []
+    for i in pick:
+        inst = instances[i]
+        f = ds.read_frame(inst.scene_id, inst.im_id)
+        verts = np.asarray(objects[inst.obj_id].mesh.vertices)
+        step = max(1, len(verts) // max_points)
+        frames.append(ValFrame(
+            rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=f.gts[inst.gt_id].T_cam_obj, obj_id=inst.obj_id,
+            symmetries=symmetries_from_models_info(ds.models_info()[inst.obj_id]), points=verts[::step],
+            mask=f.masks_visib[inst.gt_id],
+        ))
+    return frames
+
+
+class RefinerTask:
+    """L2 on the pose update; validation refines perturbed poses 1..k times and reports ADD-S and errors."""
+
+    kind = "refiner"
+
+    def __init__(self, inputs: dict, w_trans: float, w_rot: float, hypotheses: HypothesisSpec,
+                 val_iterations: int):
+        self.inputs = inputs
+        self.w_trans, self.w_rot = w_trans, w_rot
+        self.hypotheses = hypotheses
+        self.val_iterations = val_iterations
+
+    def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
+        out = model(batch.A, batch.B)
+        rot_rep, rot_norm = self.inputs["rot_rep"], self.inputs["rot_normalizer"]
+        t_target, r_target = refine_targets(batch.T_hyp, batch.T_gt, batch.radius, rot_rep, self.inputs["trans_rep"])
+        r_pred = decoded_rotation(out, rot_rep, rot_norm)
+        scale = rot_norm if rot_rep == "axis_angle" else 1.0
+        return refiner_loss(out.trans.float(), t_target, r_pred.float(), r_target, self.w_trans, self.w_rot, scale)
+
+    def start_poses(self, frames: list[ValFrame], seed: int) -> list[np.ndarray]:
+        """The fixed perturbed start pose of each validation frame (same at every validation)."""
+        rng = np.random.default_rng([seed, 7919])
+        return [sample_hypotheses(f.T_gt, rng, self.hypotheses)[0] for f in frames]
+
+    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
+        """Mean ADD-S (mm), rotation (deg) and translation (mm) errors after 0..k refine iterations."""
+        T0 = self.start_poses(frames, seed)
+        errs = np.zeros((self.val_iterations + 1, len(frames), 3))
+        for j, (f, T) in enumerate(zip(frames, T0, strict=True)):
+            obj = objects[f.obj_id]
+            ref = PoseRefiner(model, renderer, f.obj_id - 1, obj.radius, self.inputs, device)
+            for it in range(self.val_iterations + 1):
+                if it:
+                    T = ref.refine(f.rgb, f.K, T[None], 1, depth=f.depth)[0]
+                errs[it, j] = pose_errors(T, f)
+        out = {}
+        for it in range(self.val_iterations + 1):
+            m = errs[it].mean(0)
+            out.update({f"adds_mm/iter{it}": m[0], f"rot_deg/iter{it}": m[1], f"trans_mm/iter{it}": m[2]})
+        out["adds_ratio"] = out[f"adds_mm/iter{self.val_iterations}"] / max(out["adds_mm/iter0"], 1e-9)
+        return out
+
+    def overlays(self, model, frames: list[ValFrame], objects, renderer, seed: int, device,
+                 n: int = 4) -> np.ndarray:
+        """Image grid (H, W, 3) uint8: per row, the observed crop, then the render at the start pose and
+        after k iterations blended over it (all in the start pose's window)."""
+        rows = []
+        for f, T0 in list(zip(frames, self.start_poses(frames, seed), strict=True))[:n]:
+            ref = PoseRefiner(model, renderer, f.obj_id - 1, objects[f.obj_id].radius, self.inputs, device)
+            Tk = ref.refine(f.rgb, f.K, T0[None], self.val_iterations, depth=f.depth)[0]
+            _, _, pairs = ref.crop_inputs(f.rgb, None, f.K, T0[None])
+            S = self.inputs["crop_size"]
+            after = renderer.render_poses(f.obj_id - 1, Tk[None], pairs.K_crop, S, S)
+            obs = pairs.rgb_B[0].astype(np.float32)
+            rows.append(np.concatenate([obs, _blend(obs, pairs.rgb_A[0], pairs.depth_A[0]),
+                                        _blend(obs, after.rgb[0], after.depth[0])], 1))
+        return np.concatenate(rows, 0).astype(np.uint8)
+
+    @staticmethod
+    def better(new: dict, old: dict | None) -> bool:
+        return old is None or new["adds_ratio"] < old["adds_ratio"]
+
+
+def _blend(obs: np.ndarray, render: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """The render laid half-transparent over the observed crop where it covers the object."""
+    return np.where(depth[..., None] > 0, 0.5 * obs + 0.5 * render, obs)
+
+
+def pose_errors(T: np.ndarray, f: ValFrame) -> tuple[float, float, float]:
+    """(ADD-S mm, symmetry-aware rotation error deg, translation error mm) of T (4, 4) against f's ground truth."""
+    a = adds(T[:3, :3], T[:3, 3], f.T_gt[:3, :3], f.T_gt[:3, 3], f.points) * 1000.0
+    r = np.rad2deg(symmetric_rotation_error(T[None, :3, :3], f.T_gt[:3, :3], f.symmetries)[0])
+    return a, r, float(np.linalg.norm(T[:3, 3] - f.T_gt[:3, 3]) * 1000.0)
+
+
+class ScorerTask:
+    """Pairwise hinge within each group; validation: how often the top-scored hypothesis is right."""
+
+    kind = "scorer"
+
+    def __init__(self, inputs: dict, margin: float, hypotheses: HypothesisSpec):
+        self.inputs = inputs
+        self.margin = margin
+        self.hypotheses = hypotheses
+
+    def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
+        logits = model(batch.A, batch.B, group_size=batch.group_size).float()
+        label = batch.label.view(-1, batch.group_size)
+        loss = pairwise_hinge(logits, label, self.margin)
+        top = logits.argmax(1)
+        acc = label.gather(1, top[:, None]).float().mean()
+        return loss, {"hinge": loss.detach(), "top1_positive": acc.detach()}
+
+    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
+        """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth."""
+        rng = np.random.default_rng([seed, 104729])
+        ok_rot, ok_both = [], []
+        for f in frames:
+            obj = objects[f.obj_id]
+            T = sample_hypotheses(f.T_gt, rng, self.hypotheses)
+            scorer = PoseScorer(model, renderer, f.obj_id - 1, obj.radius, self.inputs, device)
+            best = T[int(np.argmax(scorer.score(f.rgb, f.K, T, depth=f.depth)))]
+            _, r, t = pose_errors(best, f)
+            ok_rot.append(r < self.hypotheses.positive_deg)
+            ok_both.append(r < self.hypotheses.positive_deg and t < 10.0)
+        chance = self.hypotheses.n_pos / self.hypotheses.group_size
+        return {"top1_within_deg": float(np.mean(ok_rot)), "top1_within_deg_1cm": float(np.mean(ok_both)),
+                "chance": chance}
+
+    @staticmethod
+    def better(new: dict, old: dict | None) -> bool:
+        return old is None or new["top1_within_deg"] > old["top1_within_deg"]

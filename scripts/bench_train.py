@@ -1,0 +1,70 @@
+"""Time of a full training step against a raw forward+backward+optimiser step of the same network.
+
+The full step draws its rows from the pre-rendered crop cache, augments the observed crops and builds the
+network inputs; the raw step reuses one batch already in memory. Both run in this process, one after the
+other, after a warm-up. The last line is ``ratio X`` (goal <= 1.15: data preparation hidden).
+
+    python scripts/bench_train.py data=data/box [model=scorer] [steps=30] [any train override]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from rgbtrack.cli import compose
+from rgbtrack.train.__main__ import cache_spec, task_from_config
+from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
+from rgbtrack.train.samples import build_cache, cache_nbytes, check_data_dir, load_cache, split_scenes
+
+
+def main(argv: list[str]) -> None:
+    steps = 30
+    overrides = []
+    for a in argv:
+        if a.startswith("steps="):
+            steps = int(a.split("=", 1)[1])
+        else:
+            overrides.append(a)
+    cfg = compose("train", overrides)
+    task, net, hyp = task_from_config(cfg)
+    data = Path(cfg.data)
+    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), float(cfg.cache.val_fraction))
+    cache_dir = build_cache(data, cache_spec(cfg, task, hyp, train_scenes), cfg.renderer, progress=False)
+    meta = json.loads((cache_dir / "meta.json").read_text())
+    t0 = time.perf_counter()
+    cache = load_cache(cache_dir)
+    load_s = time.perf_counter() - t0
+    hw = init_distributed(Hardware(**{**cfg.trainer, "distributed": False}))
+    loop = LoopSettings(**{**cfg.train, "max_steps": 10**6})
+    augment = AugmentSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
+    trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, int(cfg.seed), progress=False)
+
+    for _ in range(5):  # warm-up: allocator, autotuning, first-touch of the cache pages
+        trainer.train_step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        trainer.train_step()
+    full = (time.perf_counter() - t0) / steps
+
+    batch = trainer.batch_at(trainer.step)
+    for _ in range(5):
+        trainer.optimize(batch)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        trainer.optimize(batch)
+    raw = (time.perf_counter() - t0) / steps
+
+    print(f"cache: {meta['items']} items, {cache_nbytes(cache) / 1e9:.2f} GB in RAM, built in "
+          f"{meta.get('build_seconds', float('nan'))} s, loaded in {load_s:.1f} s")
+    print(f"{task.kind}, batch {loop.batch_size}, {hw.precision} on {hw.device} ({hw.threads} threads): "
+          f"full step {full * 1000:.1f} ms ({loop.batch_size / full:.1f} samples/s), "
+          f"raw forward+backward+step {raw * 1000:.1f} ms")
+    print(f"ratio {full / raw:.3f}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

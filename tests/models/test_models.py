@@ -1,0 +1,232 @@
+import math
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from rgbtrack.geometry.rotations import uniform_so3
+from rgbtrack.geometry.se3 import axis_angle_to_matrix, make_T
+from rgbtrack.models import (
+    PairEncoder,
+    RefineNet,
+    RefineOutput,
+    ScoreNet,
+    apply_refine,
+    count_parameters,
+    decoded_rotation,
+    describe,
+    flops_per_pair,
+    pair_inputs,
+    refine_targets,
+    xyz_map,
+)
+
+ROT_NORMALIZER = math.radians(20)
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+def _pair(n, size, channels=6):
+    return torch.rand(n, channels, size, size), torch.rand(n, channels, size, size)
+
+
+def _poses(n, rng):
+    """Random input poses and ground truths 15 deg (about a random axis) and a few cm away."""
+    T_in = torch.as_tensor(make_T(uniform_so3(n, rng), rng.normal(size=(n, 3)) * 0.1 + [0, 0, 0.6]))
+    axis = rng.normal(size=(n, 3))
+    dR = axis_angle_to_matrix(axis / np.linalg.norm(axis, axis=1, keepdims=True) * math.radians(15))
+    R_gt = torch.as_tensor(dR) @ T_in[:, :3, :3]
+    t_gt = T_in[:, :3, 3] + torch.as_tensor(rng.uniform(-0.03, 0.03, size=(n, 3)))
+    return T_in, make_T(R_gt, t_gt)
+
+
+@pytest.mark.parametrize("rot_rep,rot_dim", [("axis_angle", 3), ("6d", 6)])
+def test_refinenet_output_shapes(rot_rep, rot_dim):
+    net = RefineNet(width=0.25, rot_rep=rot_rep)
+    out = net(*_pair(2, 64))
+    assert isinstance(out, RefineOutput)
+    assert out.trans.shape == (2, 3) and out.rot.shape == (2, rot_dim)
+    assert net.encoder(*_pair(2, 64)).shape == (2, 64, net.encoder.dim) and net.encoder.dim == 128
+
+
+def test_scorenet_output_shape_and_group_check():
+    net = ScoreNet(width=0.25)
+    assert net(*_pair(6, 64), group_size=3).shape == (2, 3)
+    with pytest.raises(ValueError, match="groups of 4"):
+        net(*_pair(6, 64), group_size=4)
+
+
+def test_crop_size_not_divisible_by_8_raises():
+    with pytest.raises(ValueError, match="60x60"):
+        RefineNet(width=0.25)(*_pair(1, 60))
+
+
+def test_unknown_rot_rep_raises():
+    with pytest.raises(ValueError, match="rot_rep"):
+        RefineNet(width=0.25, rot_rep="quaternion")
+
+
+def test_positional_code_grows_and_is_not_saved():
+    enc = PairEncoder(width=0.125).eval()
+    with torch.no_grad():
+        tokens = enc(*_pair(1, 256))  # 1024 tokens, more than the 400 built in
+    assert tokens.shape == (1, 1024, enc.dim) and torch.isfinite(tokens).all()
+    assert "pos_embed" not in enc.state_dict()
+
+
+@pytest.mark.parametrize("trans_rep", ["radius", "image"])
+@pytest.mark.parametrize("radius", [0.08, "per_sample"])
+def test_targets_applied_reproduce_gt_axis_angle(radius, trans_rep):
+    rng = np.random.default_rng(1)
+    T_in, T_gt = _poses(5, rng)
+    radius = torch.as_tensor(rng.uniform(0.05, 0.2, size=5)) if radius == "per_sample" else radius
+    trans_t, rot_t = refine_targets(T_in, T_gt, radius, "axis_angle", trans_rep)
+    assert rot_t.shape == (5, 3) and rot_t.abs().max() < ROT_NORMALIZER
+    out = RefineOutput(trans=trans_t, rot=torch.atanh(rot_t / ROT_NORMALIZER))
+    torch.testing.assert_close(decoded_rotation(out, "axis_angle", ROT_NORMALIZER), rot_t)
+    T_new = apply_refine(T_in, out, radius, "axis_angle", ROT_NORMALIZER, trans_rep)
+    torch.testing.assert_close(T_new, T_gt, atol=1e-10, rtol=0)
+
+
+def test_image_translation_is_scale_invariant():
+    """The same relative depth error gives the same target at any distance (what RGB alone can see)."""
+    T_in, T_gt = torch.eye(4).repeat(2, 1, 1).double(), torch.eye(4).repeat(2, 1, 1).double()
+    T_in[:, 2, 3] = torch.tensor([0.3, 1.5])
+    T_gt[:, 2, 3] = T_in[:, 2, 3] * 1.05
+    t_img, _ = refine_targets(T_in, T_gt, 0.05, "axis_angle", "image")
+    t_rad, _ = refine_targets(T_in, T_gt, 0.05, "axis_angle", "radius")
+    torch.testing.assert_close(t_img[0], t_img[1])
+    assert t_rad[1, 2] / t_rad[0, 2] == pytest.approx(5.0)
+
+
+def test_targets_applied_reproduce_gt_6d():
+    T_in, T_gt = _poses(5, np.random.default_rng(2))
+    radius = 0.1
+    trans_t, rot_t = refine_targets(T_in, T_gt, radius, "6d")
+    assert rot_t.shape == (5, 3, 3)
+    # rotation_6d_to_matrix reads the two 3-vectors as the first two ROWS of R.
+    out = RefineOutput(trans=trans_t, rot=rot_t[:, :2, :].reshape(5, 6))
+    torch.testing.assert_close(decoded_rotation(out, "6d", ROT_NORMALIZER), rot_t)
+    T_new = apply_refine(T_in, out, radius, "6d", ROT_NORMALIZER)
+    torch.testing.assert_close(T_new, T_gt, atol=1e-10, rtol=0)
+
+
+def _plane_case():
+    """32x32 crop of a fronto-parallel plane at 0.5 m, principal point off-centre to pin u = col, v = row."""
+    n, size, f, z0, radius = 2, 32, 40.0, 0.5, 0.05
+    K = torch.tensor([[f, 0.0, 10.0], [0.0, f, 20.0], [0.0, 0.0, 1.0]]).expand(n, 3, 3)
+    depth = torch.full((n, size, size), z0)
+    t_center = torch.tensor([[0.0, 0.0, z0], [0.0, 0.0, z0 - 0.05]])
+    return depth, K, t_center, torch.full((n,), radius), f, z0, radius
+
+
+def test_xyz_map_plane_values_and_range_cut():
+    depth, K, t_center, radius, f, z0, r = _plane_case()
+    depth[:, 0, 0] = 0.0  # missing depth
+    xyz = xyz_map(depth, K, t_center, radius, min_depth=0.001)
+    assert xyz.shape == (2, 3, 32, 32) and xyz.dtype == torch.float32
+    # Pixel (row 20, col 10) is the principal point; col 12 lies 2 px to the right (+x).
+    torch.testing.assert_close(xyz[0, :, 20, 10], torch.zeros(3))
+    torch.testing.assert_close(xyz[0, :, 20, 12], torch.tensor([2 / f * z0 / r, 0.0, 0.0]))
+    torch.testing.assert_close(xyz[0, :, 25, 10], torch.tensor([0.0, 5 / f * z0 / r, 0.0]))
+    # Second sample: centre 5 cm closer, so the plane sits at z = +1 radius.
+    torch.testing.assert_close(xyz[1, :, 20, 10], torch.tensor([0.0, 0.0, 1.0]))
+    # |x| / r reaches 2 at 8 px off the principal point (x = 8 / 40 * 0.5 = 0.1 m = 2 radii); that exact
+    # boundary pixel is left out since rounding decides it.
+    assert (xyz[0, :, 20, 19:] == 0).all() and (xyz[0, 0, 20, 11:18] > 0).all()
+    assert (xyz[0, :, 20, :2] == 0).all() and (xyz[0, 0, 20, 3:10] < 0).all()
+    assert (xyz[:, :, 0, 0] == 0).all()
+
+
+def test_pair_inputs_rgb_only_and_validity():
+    depth, K, t_center, radius, *_ = _plane_case()
+    depth[0, 20, 10] = 0.0
+    rng = np.random.default_rng(3)
+    rgb_A = rng.integers(0, 256, size=(2, 32, 32, 3), dtype=np.uint8)
+    rgb_B = rng.integers(0, 256, size=(2, 32, 32, 3), dtype=np.uint8)
+    A, B = pair_inputs(rgb_A, depth.numpy(), rgb_B, None, K.numpy(), t_center.numpy(), radius.numpy())
+    assert A.shape == B.shape == (2, 6, 32, 32) and A.dtype == B.dtype == torch.float32
+    torch.testing.assert_close(A[:, :3], torch.as_tensor(rgb_A).permute(0, 3, 1, 2) / 255.0)
+    torch.testing.assert_close(A[:, 3:], xyz_map(depth, K, t_center, radius, 0.001))
+    assert (B[:, 3:] == 0).all()
+
+    A7, B7 = pair_inputs(A[:, :3], depth, B[:, :3], None, K, t_center, radius, validity=True)
+    assert A7.shape == B7.shape == (2, 7, 32, 32)
+    torch.testing.assert_close(A7[:, :6], A)
+    assert (B7[:, 3:] == 0).all()
+    # Valid where depth is present and all of |xyz| < 2: the in-range window is cols 3..17 of row 20.
+    assert A7[0, 6, 20, 10] == 0 and A7[0, 6, 20, 11] == 1 and A7[0, 6, 20, 19] == 0
+    assert set(A7[:, 6].unique().tolist()) == {0.0, 1.0}
+
+    depth_B = depth.clone()
+    depth_B[:, :, 15] = 0.0
+    _, B7 = pair_inputs(rgb_A, depth, rgb_B, depth_B, K, t_center, radius, validity=True)
+    assert (B7[:, 6, :, 15] == 0).all() and (B7[:, 3:6, :, 15] == 0).all() and B7[:, 6].sum() > 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_pair_inputs_keep_device():
+    depth, K, t_center, radius, *_ = _plane_case()
+    rgb = torch.rand(2, 3, 32, 32, device="cuda")
+    A, B = pair_inputs(rgb, depth.cuda(), rgb, None, K.numpy(), t_center, radius, validity=True)
+    assert A.device.type == B.device.type == "cuda"
+
+
+def test_parameter_counts_match_foundationpose():
+    assert 0.9e6 <= count_parameters(RefineNet(width=0.25)) <= 1.5e6
+    assert 15e6 <= count_parameters(RefineNet(width=1.0)) <= 19e6
+
+
+def test_flops_count_attention_and_leave_model_state():
+    net = RefineNet(width=0.25).train()
+    flops = flops_per_pair(net, 64, 6)
+    assert net.training and torch.backends.mha.get_fastpath_enabled()
+    # Each head: one encoder layer over T tokens of width d (projections 3d^2 + d^2, two d x d
+    # feed-forward layers, QK^T and AV) and a Linear to 3, counted as 2 FLOPs per multiply-add.
+    t, d = 64, net.encoder.dim
+    layer = 2 * t * (4 * d * d + 2 * d * d) + 2 * 2 * t * t * d
+    assert flops - flops_per_pair(net.encoder, 64, 6) == 2 * (layer + 2 * t * d * 3)
+    assert re.fullmatch(r"RefineNet: 1\.06M parameters, \d+\.\d\d GFLOPs per pair \(crop 64, 6 channels\)",
+                        describe(net, 64, 6))
+    with pytest.raises(ValueError, match="group_size"):
+        flops_per_pair(ScoreNet(width=0.25), 64, 6)
+    assert "groups of 3" in describe(ScoreNet(width=0.25), 64, 6, group_size=3)
+
+
+def _adam_step(net, loss_fn):
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    before = [p.detach().clone() for p in net.parameters()]
+    loss = loss_fn()
+    loss.backward()
+    assert torch.isfinite(loss)
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+    opt.step()
+    changed = [not torch.equal(b, p) for b, p in zip(before, net.parameters(), strict=True)]
+    assert all(changed)
+
+
+@pytest.mark.parametrize("rot_rep", ["axis_angle", "6d"])
+def test_refinenet_adam_step_through_apply_refine(rot_rep):
+    net = RefineNet(width=0.25, rot_rep=rot_rep)
+    T_in, T_gt = _poses(2, np.random.default_rng(4))
+    T_in, T_gt = T_in.float(), T_gt.float()
+
+    def loss():
+        T_new = apply_refine(T_in, net(*_pair(2, 64)), 0.1, rot_rep, ROT_NORMALIZER)
+        return (T_new - T_gt).square().sum()
+
+    _adam_step(net, loss)
+
+
+def test_scorenet_adam_step():
+    net = ScoreNet(width=0.25)
+    target = torch.tensor([0, 1])
+
+    def loss():
+        return torch.nn.functional.cross_entropy(net(*_pair(4, 64), group_size=2), target)
+
+    _adam_step(net, loss)

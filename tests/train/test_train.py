@@ -1,0 +1,152 @@
+"""Training: real steps on a tiny gen_data folder lower the loss, resume exactly, run under DDP (gloo)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from rgbtrack.models.bundle import load_bundle
+from rgbtrack.train.__main__ import task_from_config
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer
+from rgbtrack.train.samples import load_cache
+from rgbtrack.train.tasks import make_batch
+from tests.conftest import REPO, compose_config, run_cli
+
+TINY = ["size.width=0.125", "size.crop_size=64", "cache.per_instance=1", "cache.val_instances=4",
+        "progress=false", "train.val_every=1000", "train.image_every=1000", "train.log_every=1", "train.warmup_steps=5"]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "gen"
+    run_cli("gen_data", "n=30", f"out={out}", "scene=small", "object_set=box", "progress=false")
+    return out
+
+
+def _scalars(run_dir: Path, tag: str) -> np.ndarray:
+    acc = EventAccumulator(str(run_dir / "tb"))
+    acc.Reload()
+    return np.array([e.value for e in acc.Scalars(tag)])
+
+
+def _result(proc) -> dict:
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("kind,batch,tag", [("refiner", 8, "train/loss"), ("scorer", 12, "train/hinge")])
+def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_data, tmp_path, kind, batch, tag):
+    out = tmp_path / kind
+    res = _result(run_cli("train", f"model={kind}", f"data={tiny_data}", f"out={out}", "train.max_steps=40",
+                          f"train.batch_size={batch}", "train.lr=2e-3", *TINY))
+    loss = _scalars(out, tag)
+    assert len(loss) == 40
+    assert loss[-8:].mean() < 0.7 * loss[:8].mean(), loss
+    entry = load_bundle(out / "bundle.pt", require=(kind,))[kind]
+    assert entry.provenance["steps"] == 40 and entry.provenance["samples_seen"] == 40 * batch
+    assert res["last_val"] and entry.provenance["last_val"] == res["last_val"]
+    assert len(_scalars(out, "train/lr")) == 40
+
+
+def _trainer(tiny_data, run_dir, steps):
+    cfg = compose_config("train", [f"data={tiny_data}", *TINY, f"train.max_steps={steps}", "train.batch_size=4"])
+    task, net, _ = task_from_config(cfg)
+    cache_dir = next(p.parent for p in sorted((tiny_data / "rgbtrack_cache").glob("*/meta.json"))
+                     if json.loads(p.read_text())["spec"]["hypotheses"]["group_size"] == 1)
+    loop = LoopSettings(max_steps=steps, batch_size=4, lr=1e-3, warmup_steps=2, ckpt_every=3, log_every=1,
+                        val_every=100, image_every=100)
+    return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
+                   progress=False)
+
+
+def test_resume_continues_bit_for_bit(tiny_data, tmp_path):
+    straight = _trainer(tiny_data, tmp_path / "a", 6)
+    for _ in range(6):
+        straight.train_step()
+    first = _trainer(tiny_data, tmp_path / "b", 6)
+    for _ in range(3):
+        first.train_step()
+    first.save_checkpoint()
+    del first
+    second = _trainer(tiny_data, tmp_path / "b", 6)
+    assert second.resume() and second.step == 3
+    for _ in range(3):
+        second.train_step()
+    for k, v in straight.model.state_dict().items():
+        assert torch.equal(v, second.model.state_dict()[k]), k
+    sa, sb = straight.opt.state_dict()["state"], second.opt.state_dict()["state"]
+    assert all(torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"]) for i in sa)
+
+
+def test_cli_resumes_a_run_and_refuses_a_run_of_another_kind(tiny_data, tmp_path):
+    out = tmp_path / "r"
+    args = (f"data={tiny_data}", f"out={out}", "train.batch_size=4", *TINY)
+    run_cli("train", "train.max_steps=3", *args)
+    proc = run_cli("train", "train.max_steps=5", *args)
+    assert "resumed at step 3" in proc.stdout + proc.stderr
+    assert load_bundle(out / "bundle.pt")["refiner"].provenance["steps"] == 5
+    bad = run_cli("train", "model=scorer", "train.max_steps=2", *args, check=False)
+    assert bad.returncode != 0 and "holds a refiner run" in bad.stderr and "Traceback" not in bad.stderr
+    (out / "checkpoints" / "last.pt").write_bytes(b"\0" * 100)
+    bad = run_cli("train", "train.max_steps=9", *args, check=False)
+    assert bad.returncode != 0 and "corrupt checkpoint" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_missing_data_is_one_line_error(tmp_path):
+    bad = run_cli("train", f"data={tmp_path / 'nope'}", f"out={tmp_path / 'r'}", check=False)
+    assert bad.returncode != 0 and "data folder not found" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
+           "rgbtrack.train", "trainer=ddp", "trainer.precision=fp32", f"data={tiny_data}", f"out={out}",
+           "train.max_steps=4", "train.batch_size=4", *TINY]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=REPO,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = _result(proc)
+    assert res["step"] == 4 and res["samples_seen"] == 4 * 4 * 2
+    assert "2 processes" in proc.stdout + proc.stderr
+    assert load_bundle(out / "bundle.pt")["refiner"].provenance["samples_seen"] == 32
+
+
+@pytest.mark.parametrize("depth_input", [False, True])
+def test_observed_xyz_is_zero_without_depth(tiny_data, depth_input):
+    trainer = _trainer(tiny_data, Path("unused"), 1)
+    inputs = {**trainer.task.inputs, "depth_input": depth_input}
+    batch = make_batch(trainer.cache, np.arange(4), inputs, None, torch.Generator(), torch.device("cpu"))
+    assert batch.A.shape == batch.B.shape == (4, 6, 64, 64)
+    assert batch.A[:, 3:].abs().sum() > 0  # the render keeps its xyz
+    if depth_input:
+        assert batch.B[:, 3:].abs().sum() > 0
+    else:
+        assert torch.count_nonzero(batch.B[:, 3:]) == 0
+
+
+@pytest.mark.parametrize("kind", ["refiner", "scorer"])
+@pytest.mark.parametrize("size,lo,hi", [("cpu", 0.9e6, 1.5e6), ("full", 15e6, 19e6)])
+def test_every_model_and_size_config_builds_its_network(kind, size, lo, hi):
+    from rgbtrack.models.bundle import build_net
+    from rgbtrack.models.info import count_parameters
+
+    cfg = compose_config("train", [f"model={kind}", f"size={size}"])
+    task, net, hyp = task_from_config(cfg)
+    assert task.kind == kind and hyp.group_size == (1 if kind == "refiner" else 6)
+    assert lo < count_parameters(build_net(kind, net)) < hi
+    assert task.inputs["crop_size"] == (128 if size == "cpu" else 160)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error shown without a GPU")
+def test_gpu_trainer_without_gpu_is_one_line_error(tiny_data, tmp_path):
+    bad = run_cli("train", "trainer=gpu", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)
+    assert bad.returncode != 0 and "no GPU" in bad.stderr and "Traceback" not in bad.stderr
+    bad = run_cli("train", "trainer=ddp", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)
+    assert bad.returncode != 0 and "torchrun" in bad.stderr and "Traceback" not in bad.stderr
