@@ -16,4 +16,5 @@ hypotheses:
   group_size: 1
   trans_max: [0.02, 0.02, 0.05]
   rot_max_deg: 20.0
+  trans_scale_random: true  # scale trans_max by U(0, 1) per sample: aligned pairs teach the rotation step
 val_iterations: 3

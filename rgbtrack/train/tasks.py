@@ -20,7 +20,7 @@ from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.refiner import decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
 from rgbtrack.train.losses import pairwise_hinge, refiner_loss
-from rgbtrack.train.perturb import symmetric_rotation_error
+from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
 from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
 
 
@@ -115,9 +115,11 @@ class RefinerTask:
         return refiner_loss(out.trans.float(), t_target, r_pred.float(), r_target, self.w_trans, self.w_rot, scale)
 
     def start_poses(self, frames: list[ValFrame], seed: int) -> list[np.ndarray]:
-        """The fixed perturbed start pose of each validation frame (same at every validation)."""
+        """The fixed perturbed start pose of each validation frame (same at every validation), drawn from the
+        full perturbation range."""
         rng = np.random.default_rng([seed, 7919])
-        return [sample_hypotheses(f.T_gt, rng, self.hypotheses)[0] for f in frames]
+        h = self.hypotheses
+        return [perturb_poses(f.T_gt[None], rng, h.trans_max, np.deg2rad(h.rot_max_deg))[0] for f in frames]
 
     def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
         """Mean ADD-S (mm), rotation (deg) and translation (mm) errors after 0..k refine iterations."""
