@@ -2,7 +2,9 @@
 
 The full step draws its rows from the pre-rendered crop cache, augments the observed crops and builds the
 network inputs; the raw step reuses one batch already in memory. Both run in this process, one after the
-other, after a warm-up. The last line is ``ratio X`` (goal <= 1.15: data preparation hidden).
+other, after a warm-up. For comparison it also times steps whose crops are rendered live (frames read,
+hypotheses drawn, crops rendered and warped: the work a loader worker would do, on the same two cores).
+The last line is ``ratio X`` (cached step / raw step; goal <= 1.15: data preparation hidden).
 
     python scripts/bench_train.py data=data/box [model=scorer] [steps=30] [any train override]
 """
@@ -14,11 +16,52 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from rgbtrack.cli import compose
+from rgbtrack.data.bop import BopDataset
+from rgbtrack.geometry.symmetry import symmetries_from_models_info
+from rgbtrack.render import make_renderer
 from rgbtrack.train.__main__ import cache_spec, task_from_config
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
-from rgbtrack.train.samples import build_cache, cache_nbytes, check_data_dir, load_cache, split_scenes
+from rgbtrack.train.samples import (
+    build_cache,
+    cache_nbytes,
+    check_data_dir,
+    list_instances,
+    load_cache,
+    load_dataset_objects,
+    render_item,
+    split_scenes,
+)
+from rgbtrack.train.tasks import make_batch
+
+
+def _live_step_seconds(trainer: Trainer, data: Path, spec, cfg, steps: int) -> float:
+    """Seconds a step takes when its crop pairs are rendered from the frames instead of read from the cache."""
+    ds = BopDataset(data)
+    instances = list_instances(ds, list(spec.scene_ids), None if spec.obj_ids is None else list(spec.obj_ids),
+                               spec.min_visib)
+    objects = load_dataset_objects(data)
+    renderer = make_renderer(cfg.renderer)
+    renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
+    syms = {i: symmetries_from_models_info(ds.models_info()[i]) for i in objects}
+    rng = np.random.default_rng(0)
+    n = trainer.items_per_step
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        items = []
+        for k in rng.choice(len(instances), n, replace=False):
+            inst = instances[k]
+            frame = ds.read_frame(inst.scene_id, inst.im_id)
+            items.append(render_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng))
+        rows = {key: np.stack([it[key] for it in items]) for key in items[0] if items[0][key] is not None}
+        batch = make_batch(rows, np.arange(n), trainer.task.inputs, trainer.augment, torch.Generator(),
+                           trainer.device)
+        trainer.optimize(batch)
+    return (time.perf_counter() - t0) / steps
 
 
 def main(argv: list[str]) -> None:
@@ -50,6 +93,8 @@ def main(argv: list[str]) -> None:
         trainer.train_step()
     full = (time.perf_counter() - t0) / steps
 
+    live = _live_step_seconds(trainer, data, cache_spec(cfg, task, hyp, train_scenes), cfg, steps)
+
     batch = trainer.batch_at(trainer.step)
     for _ in range(5):
         trainer.optimize(batch)
@@ -63,6 +108,7 @@ def main(argv: list[str]) -> None:
     print(f"{task.kind}, batch {loop.batch_size}, {hw.precision} on {hw.device} ({hw.threads} threads): "
           f"full step {full * 1000:.1f} ms ({loop.batch_size / full:.1f} samples/s), "
           f"raw forward+backward+step {raw * 1000:.1f} ms")
+    print(f"live rendering instead of the cache: {live * 1000:.1f} ms a step, ratio {live / raw:.3f}")
     print(f"ratio {full / raw:.3f}")
 
 

@@ -116,6 +116,7 @@ class Trainer:
         self.best: dict | None = None
         self.last_val: dict | None = None
         self._renderer = None
+        self._last_batch = None
 
     # ---- checkpoints ------------------------------------------------------------------------------------
 
@@ -208,9 +209,9 @@ class Trainer:
     # ---- validation and logging (rank 0) ----------------------------------------------------------------
 
     def renderer(self):
+        """The validation renderer, made on first use (val = (frames, objects, renderer factory))."""
         if self._renderer is None:
-            frames, objects, make = self.val
-            self._renderer = make()
+            self._renderer = self.val[2]()
         return self._renderer
 
     def validate(self) -> dict[str, float]:

@@ -161,7 +161,8 @@ def _symmetries(ds: BopDataset, obj_id: int) -> np.ndarray:
     return symmetries_from_models_info(ds.models_info()[obj_id])
 
 
-def _item(renderer, objects, syms, frame, inst, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
+def render_item(renderer, objects, syms, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
+    """One training item (cache row) of an instance: hypotheses drawn, crop pairs rendered and warped."""
     gt = frame.gts[inst.gt_id]
     obj = objects[inst.obj_id]
     T_hyp = sample_hypotheses(gt.T_cam_obj, rng, spec.hypotheses)
@@ -211,7 +212,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco
         items = []
         for inst in chunks[c]:
             frame = ds.read_frame(inst.scene_id, inst.im_id)
-            items += [_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng)
+            items += [render_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng)
                       for _ in range(spec.per_instance)]
             bar.update(1)
         arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}

@@ -41,11 +41,25 @@ def _result(proc) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("kind,batch,tag", [("refiner", 8, "train/loss"), ("scorer", 12, "train/hinge")])
-def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_data, tmp_path, kind, batch, tag):
-    out = tmp_path / kind
-    res = _result(run_cli("train", f"model={kind}", f"data={tiny_data}", f"out={out}", "train.max_steps=40",
-                          f"train.batch_size={batch}", "train.lr=2e-3", *TINY))
+RUNS = {"refiner": (8, "train/loss"), "scorer": (12, "train/hinge")}
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tiny_data, tmp_path_factory):
+    """A refiner run and a scorer run of 40 steps on the tiny data: {kind: (run dir, printed result)}."""
+    root = tmp_path_factory.mktemp("runs")
+    runs = {}
+    for kind, (batch, _) in RUNS.items():
+        proc = run_cli("train", f"model={kind}", f"data={tiny_data}", f"out={root / kind}", "train.max_steps=40",
+                       f"train.batch_size={batch}", "train.lr=2e-3", *TINY)
+        runs[kind] = (root / kind, _result(proc))
+    return runs
+
+
+@pytest.mark.parametrize("kind", list(RUNS))
+def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_runs, kind):
+    out, res = tiny_runs[kind]
+    batch, tag = RUNS[kind]
     loss = _scalars(out, tag)
     assert len(loss) == 40
     assert loss[-8:].mean() < 0.7 * loss[:8].mean(), loss
@@ -53,13 +67,36 @@ def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_data, tmp_path, ki
     assert entry.provenance["steps"] == 40 and entry.provenance["samples_seen"] == 40 * batch
     assert res["last_val"] and entry.provenance["last_val"] == res["last_val"]
     assert len(_scalars(out, "train/lr")) == 40
+    acc = EventAccumulator(str(out / "tb"))
+    acc.Reload()
+    images = acc.Tags()["images"]
+    assert "crops/rendered_A_top_observed_B_bottom" in images
+    assert kind == "scorer" or "val/before_after" in images
 
 
-def _trainer(tiny_data, run_dir, steps):
+def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, tiny_data, tmp_path):
+    bundle = tmp_path / "both.pt"
+    run_cli("export", f"refiner={tiny_runs['refiner'][0]}", f"scorer={tiny_runs['scorer'][0]}", f"out={bundle}")
+    proc = subprocess.run([sys.executable, "scripts/train_results.py", f"bundle={bundle}", f"data={tiny_data}",
+                           "n_refine=8", "n_score=0", f"out={tmp_path / 'res.json'}"], capture_output=True,
+                          text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ref = json.loads((tmp_path / "res.json").read_text())["refiner"]
+    assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], ref
+
+
+def _trainer(tiny_data, run_dir, steps, with_depth=False):
     cfg = compose_config("train", [f"data={tiny_data}", *TINY, f"train.max_steps={steps}", "train.batch_size=4"])
     task, net, _ = task_from_config(cfg)
-    cache_dir = next(p.parent for p in sorted((tiny_data / "rgbtrack_cache").glob("*/meta.json"))
-                     if json.loads(p.read_text())["spec"]["hypotheses"]["group_size"] == 1)
+    def refiner_caches():
+        metas = sorted((tiny_data / "rgbtrack_cache").glob("*/meta.json"))
+        return [p.parent for p in metas if (sp := json.loads(p.read_text())["spec"])["hypotheses"]["group_size"] == 1
+                and sp["with_depth"] == with_depth]
+
+    if not refiner_caches():  # a one-step run renders it
+        run_cli("train", f"data={tiny_data}", f"out={run_dir}-cache", f"model.depth_input={with_depth}",
+                "train.max_steps=1", "train.batch_size=4", *TINY)
+    cache_dir = refiner_caches()[0]
     loop = LoopSettings(max_steps=steps, batch_size=4, lr=1e-3, warmup_steps=2, ckpt_every=3, log_every=1,
                         val_every=100, image_every=100)
     return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
@@ -119,8 +156,8 @@ def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
 
 
 @pytest.mark.parametrize("depth_input", [False, True])
-def test_observed_xyz_is_zero_without_depth(tiny_data, depth_input):
-    trainer = _trainer(tiny_data, Path("unused"), 1)
+def test_observed_xyz_is_zero_without_depth(tiny_data, tmp_path, depth_input):
+    trainer = _trainer(tiny_data, tmp_path / "r", 1, with_depth=depth_input)
     inputs = {**trainer.task.inputs, "depth_input": depth_input}
     batch = make_batch(trainer.cache, np.arange(4), inputs, None, torch.Generator(), torch.device("cpu"))
     assert batch.A.shape == batch.B.shape == (4, 6, 64, 64)
