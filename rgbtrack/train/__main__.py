@@ -28,6 +28,7 @@ from rgbtrack.models.bundle import BundleError
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
 from rgbtrack.train.samples import (
+    CACHE_DIR,
     CacheSpec,
     HypothesisSpec,
     TrainDataError,
@@ -91,11 +92,11 @@ def run(cfg: DictConfig) -> dict:
     obj_ids = spec.obj_ids
     lead = not dist.is_initialized() or dist.get_rank() == 0
     t0 = time.perf_counter()
+    cache_dir = data / CACHE_DIR / spec.key()
     if lead:
-        cache_dir = build_cache(data, spec, cfg.renderer, progress=bool(cfg.progress))
+        build_cache(data, spec, cfg.renderer, progress=bool(cfg.progress))
     if dist.is_initialized():
-        dist.barrier()
-    cache_dir = data / "rgbtrack_cache" / spec.key()
+        dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
     val = None

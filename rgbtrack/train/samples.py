@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -25,8 +24,6 @@ from rgbtrack.data.synth.job import MANIFEST
 from rgbtrack.geometry.symmetry import symmetries_from_models_info
 from rgbtrack.infer.crops import crop_pairs
 from rgbtrack.train.perturb import closest_symmetric, perturb_poses, random_rotations, symmetric_rotation_error
-
-log = logging.getLogger(__name__)
 
 CACHE_DIR = "rgbtrack_cache"
 CACHE_VERSION = 1
