@@ -10,7 +10,6 @@ import numpy as np
 import torch
 
 from rgbtrack.infer.crops import crop_pairs
-from rgbtrack.models.bundle import ModelEntry
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.refiner import apply_refine
 from rgbtrack.render.base import Renderer
@@ -28,11 +27,6 @@ class _CropNet:
         self.inputs = dict(inputs)
         self.device = torch.device(device)
         self.batch_size = batch_size
-
-    @classmethod
-    def from_entry(cls, entry: ModelEntry, renderer: Renderer, mesh_id: int, radius: float,
-                   device: str | torch.device = "cpu", **kw):
-        return cls(entry.build(device), renderer, mesh_id, radius, entry.inputs, device, **kw)
 
     def crop_inputs(self, rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, T: np.ndarray):
         """Network inputs (A, B) for hypotheses T (N, 4, 4) and the crop pairs they came from."""
