@@ -21,7 +21,6 @@ import torch
 
 from rgbtrack.cli import compose
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.geometry.symmetry import symmetries_from_models_info
 from rgbtrack.render import make_renderer
 from rgbtrack.train.__main__ import cache_spec, task_from_config
 from rgbtrack.train.augment import AugmentSpec
@@ -33,6 +32,7 @@ from rgbtrack.train.samples import (
     list_instances,
     load_cache,
     load_dataset_objects,
+    object_symmetries,
     render_item,
     split_scenes,
 )
@@ -47,7 +47,7 @@ def _live_step_seconds(trainer: Trainer, data: Path, spec, cfg, steps: int) -> f
     objects = load_dataset_objects(data)
     renderer = make_renderer(cfg.renderer)
     renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
-    syms = {i: symmetries_from_models_info(ds.models_info()[i]) for i in objects}
+    syms = object_symmetries(ds)
     rng = np.random.default_rng(0)
     n = trainer.items_per_step
     t0 = time.perf_counter()

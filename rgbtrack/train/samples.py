@@ -154,8 +154,9 @@ class CacheSpec:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def _symmetries(ds: BopDataset, obj_id: int) -> np.ndarray:
-    return symmetries_from_models_info(ds.models_info()[obj_id])
+def object_symmetries(ds: BopDataset) -> dict[int, np.ndarray]:
+    """{obj_id: (S, 4, 4) symmetry transforms} of every object in the dataset's models_info."""
+    return {obj_id: symmetries_from_models_info(info) for obj_id, info in ds.models_info().items()}
 
 
 def render_item(renderer, objects, syms, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
@@ -199,7 +200,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco
     objects = load_dataset_objects(data_dir)
     renderer = make_renderer(renderer_backend)
     renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
-    syms = {i: _symmetries(ds, i) for i in objects}
+    syms = object_symmetries(ds)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)
     todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]

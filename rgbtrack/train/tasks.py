@@ -14,14 +14,13 @@ import torch
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.mesh import ObjectModel
 from rgbtrack.eval.pose_error import adds
-from rgbtrack.geometry.symmetry import symmetries_from_models_info
 from rgbtrack.infer.predictors import PoseRefiner, PoseScorer
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.refiner import decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
 from rgbtrack.train.losses import pairwise_hinge, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
-from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
+from rgbtrack.train.samples import HypothesisSpec, Instance, object_symmetries, sample_hypotheses
 
 
 @dataclass
@@ -80,6 +79,7 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: dict[int
                     max_points: int = 1000) -> list[ValFrame]:
     """Up to n instances spread evenly over the held-out scenes."""
     pick = np.unique(np.linspace(0, len(instances) - 1, min(n, len(instances))).round().astype(int))
+    syms = object_symmetries(ds)
     frames = []
     for i in pick:
         inst = instances[i]
@@ -88,7 +88,7 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: dict[int
         step = max(1, len(verts) // max_points)
         frames.append(ValFrame(
             rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=f.gts[inst.gt_id].T_cam_obj, obj_id=inst.obj_id,
-            symmetries=symmetries_from_models_info(ds.models_info()[inst.obj_id]), points=verts[::step],
+            symmetries=syms[inst.obj_id], points=verts[::step],
             mask=f.masks_visib[inst.gt_id],
         ))
     return frames
