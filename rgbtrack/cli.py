@@ -7,6 +7,8 @@ from pathlib import Path
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 ASSET_OBJECTS = Path(__file__).resolve().parent / "assets" / "objects"
+# The box bundle made by scripts/train_box.sh (the documented CPU recipe), for the demo and the tests.
+SHIPPED_BUNDLE = Path(__file__).resolve().parent / "assets" / "bundles" / "box_cpu.pt"
 
 
 def builtin_object(name: str) -> Path:
@@ -25,6 +27,18 @@ def compose(name: str, overrides: list[str]):
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return hydra_compose(config_name=name, overrides=overrides)
+
+
+def split_keys(argv: list[str], defaults: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """A script's own ``key=value`` arguments (over ``defaults``), and the rest (e.g. config overrides)."""
+    args, rest = dict(defaults), []
+    for a in argv:
+        k, _, v = a.partition("=")
+        if k in args:
+            args[k] = v
+        else:
+            rest.append(a)
+    return args, rest
 
 
 def fail(prog: str, error: BaseException) -> None:

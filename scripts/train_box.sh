@@ -19,3 +19,5 @@ start=$(date +%s)
 "$PY" -m rgbtrack.export refiner="$RUNS/refiner" scorer="$RUNS/scorer" out="$RUNS/bundle.pt"
 echo "recipe: $(( $(date +%s) - start )) s for gen_data + refiner + scorer + export"
 "$PY" scripts/train_results.py bundle="$RUNS/bundle.pt" data="$DATA" out="$RUNS/results.json"
+# Tracking with the new bundle on two gen_data sequences of the box (RGBTrack, ablations, untrained).
+"$PY" scripts/track_results.py bundle="$RUNS/bundle.pt" data="${DATA}_sequences" n=2 out="$RUNS/track_results.json"

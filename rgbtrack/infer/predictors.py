@@ -28,9 +28,14 @@ class _CropNet:
         self.device = torch.device(device)
         self.batch_size = batch_size
 
-    def crop_inputs(self, rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, T: np.ndarray):
-        """Network inputs (A, B) for hypotheses T (N, 4, 4) and the crop pairs they came from."""
-        use_depth = depth if self.inputs["depth_input"] else None
+    def crop_inputs(self, rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, T: np.ndarray,
+                    observed_xyz: bool | None = None):
+        """Network inputs (A, B) for hypotheses T (N, 4, 4) and the crop pairs they came from.
+
+        observed_xyz: whether B's xyz comes from ``depth``; None = as the network was trained (zeros for
+        RGB-only networks). True feeds depth to an RGB-only network (the "last depth" ablation)."""
+        use_xyz = self.inputs["depth_input"] if observed_xyz is None else observed_xyz
+        use_depth = depth if use_xyz else None
         pairs = crop_pairs(self.renderer, self.mesh_id, rgb, use_depth, K, T, self.radius,
                            self.inputs["crop_ratio"], self.inputs["crop_size"])
         n = len(T)
@@ -41,6 +46,22 @@ class _CropNet:
             min_depth=self.inputs["min_depth"], validity=self.inputs["validity"],
         )
         return A.to(self.device), B.to(self.device), pairs
+
+
+@torch.no_grad()
+def refine_step(refiner: PoseRefiner, A: torch.Tensor, B: torch.Tensor, T: np.ndarray,
+                radius: torch.Tensor) -> np.ndarray:
+    """One refine iteration of hypotheses T (N, 4, 4) whose crop inputs A, B (N, C, S, S) are made;
+    radius (N,) metres. Runs in mini-batches of ``refiner.batch_size`` -> (N, 4, 4) float64."""
+    inputs, bs = refiner.inputs, refiner.batch_size
+    out_T = np.empty_like(np.asarray(T, np.float64))
+    for s in range(0, len(T), bs):
+        out = refiner.model(A[s : s + bs], B[s : s + bs])
+        T_new = apply_refine(torch.as_tensor(T[s : s + bs], dtype=torch.float32, device=refiner.device), out,
+                             radius[s : s + bs].to(refiner.device), inputs["rot_rep"], inputs["rot_normalizer"],
+                             inputs["trans_rep"])
+        out_T[s : s + bs] = T_new.double().cpu().numpy()
+    return out_T
 
 
 class PoseRefiner(_CropNet):
@@ -54,15 +75,9 @@ class PoseRefiner(_CropNet):
         rgb: (H, W, 3) uint8, K: (3, 3), depth: (H, W) metres, used only by depth-input networks.
         """
         T = np.asarray(T_cam_obj, np.float64).reshape(-1, 4, 4).copy()
-        rot_rep, rot_norm = self.inputs["rot_rep"], self.inputs["rot_normalizer"]
         for _ in range(iterations):
-            for s in range(0, len(T), self.batch_size):
-                chunk = T[s : s + self.batch_size]
-                A, B, _ = self.crop_inputs(rgb, depth, K, chunk)
-                out = self.model(A, B)
-                T_new = apply_refine(torch.as_tensor(chunk, dtype=torch.float32, device=self.device), out,
-                                     self.radius, rot_rep, rot_norm, self.inputs["trans_rep"])
-                T[s : s + self.batch_size] = T_new.double().cpu().numpy()
+            A, B, _ = self.crop_inputs(rgb, depth, K, T)
+            T = refine_step(self, A, B, T, torch.full((len(T),), self.radius))
         return T
 
 

@@ -118,6 +118,8 @@ def run(cfg: DictConfig) -> dict:
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
     prov = {"data": str(data.resolve()), "cache": cache_dir.name, "cache_items": int(len(cache["rgb_A"])),
             "train_scenes": len(train_scenes), "val_scenes": len(val_scenes),
+            # Inference refuses meshes far from these sizes (wrong units or a bundle for other objects).
+            "objects": {objects[i].name: float(objects[i].diameter) for i in sorted(objects)},
             "config": OmegaConf.to_container(cfg, resolve=True)}
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw,
                       AugmentSpec(**_tuples(OmegaConf.to_container(cfg.augment, resolve=True))),

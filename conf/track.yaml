@@ -1,0 +1,57 @@
+# python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=m|cm|mm|auto] [mode=rgbtrack|last_depth|no_recovery|depth]
+#   seq: a FoundationPose demo folder (rgb/, masks/000000.png, cam_K.txt, mesh/*.obj, optional depth/)
+#        or a BOP scene folder (DATASET/SPLIT/SCENE; obj_id picks the object, its first-frame mask is used)
+defaults:
+  - renderer: mujoco
+  - override hydra/job_logging: stdout
+  - _self_
+
+seq: ???
+bundle: ???
+out: ???
+units: auto         # units of the mesh file (m, cm, mm, auto); poses are written in metres in the mesh's frame
+mesh: null          # a mesh file instead of the one in seq
+obj_id: 1           # BOP scenes: which object; also the obj_id of the BOP results CSV
+mode: rgbtrack      # rgbtrack (RGB only) | last_depth (ablation) | no_recovery | depth ("+ depth": uses depth/)
+device: cpu
+untrained: false    # random weights of the bundle's networks (to show what training buys)
+overlay: false      # write OUT/overlay/%06d.png (3D box and axes, coloured by tracker state)
+video: false        # also OUT/overlay.mp4
+progress: true
+
+register:           # rgbtrack.infer.register.RegisterSettings
+  method: area_search   # area_search | binary_search (paper's Algorithm 1) | depth_sampling (brute force)
+  z_range: [0.2, 2.0]
+  iterations: 2
+  first_iterations: 1   # area_search's full-grid round
+  keep: 8
+  max_rounds: 8
+  samples: 8
+  tol: 0.01
+track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and recovery)
+  iterations: 1
+  start: prediction
+  recovery_hypotheses: 20
+  recovery_iterations: 1
+  score_frames: false
+  max_coast_frames: 5
+  area_depth_gain: 0.5   # pull z towards the mask-area depth each tracked frame (0 = pure RGBTrack)
+thresholds:         # rgbtrack.infer.state.LossThresholds
+  min_mask_area: 40
+  theta1_px: 50.0
+  theta2: 0.5
+  max_dist_3d: 0.1
+kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
+  q_trans: 0.005
+  q_rot: 0.03
+  r_trans: 0.005
+  r_rot: 0.05
+mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
+  kind: color       # color (offline default) | sam2 | xmem (give checkpoint=PATH, sam2 also model_cfg=NAME)
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

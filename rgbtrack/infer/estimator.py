@@ -1,0 +1,197 @@
+"""One bundle's networks and one renderer, shared by every object tracked in a process.
+
+``PoseEstimator`` is what registration, tracking and recovery call: refine hypotheses (several objects'
+hypotheses go through the network in one batch), score them, and render their silhouettes to compare
+with an observed mask. ``Observation`` is the frame they look at.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from rgbtrack.data.mesh import ObjectModel
+from rgbtrack.geometry.camera import project_points
+from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
+from rgbtrack.infer.predictors import PoseRefiner, PoseScorer, refine_step
+from rgbtrack.models.bundle import BundleError, load_bundle
+
+
+@dataclass
+class Observation:
+    """A camera frame: rgb (H, W, 3) uint8, K (3, 3), mask (H, W) bool or None, depth (H, W) metres or None.
+
+    ``source`` names the file(s) in error messages. Raises ValueError when the parts disagree in size.
+    """
+
+    rgb: np.ndarray
+    K: np.ndarray
+    mask: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    source: str = "frame"
+
+    def __post_init__(self):
+        rgb = np.asarray(self.rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"{self.source}: expected an (H, W, 3) uint8 image, got {rgb.dtype} {rgb.shape}")
+        hw = rgb.shape[:2]
+        for name in ("mask", "depth"):
+            a = getattr(self, name)
+            if a is not None and np.asarray(a).shape != hw:
+                raise ValueError(f"{self.source}: {name} is {np.asarray(a).shape[1]}x{np.asarray(a).shape[0]} "
+                                 f"but the image is {hw[1]}x{hw[0]}")
+        self.K = np.asarray(self.K, np.float64)
+        if self.K.shape != (3, 3):
+            raise ValueError(f"{self.source}: K must be 3x3, got {self.K.shape}")
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return self.rgb.shape[:2]
+
+
+@dataclass
+class MaskStats:
+    """area (pixels), centre (2,) of the bounding box (u, v), box (4,) [x0, y0, x1, y1]."""
+
+    area: int
+    centre: np.ndarray
+    box: np.ndarray
+
+
+def mask_stats(mask: np.ndarray | None) -> MaskStats:
+    """Area, box centre and box of a (H, W) bool mask; an empty or missing mask has area 0 and no centre."""
+    if mask is None or not mask.any():
+        return MaskStats(0, None, None)
+    rows, cols = np.nonzero(mask)
+    box = np.array([cols.min(), rows.min(), cols.max(), rows.max()], np.float64)
+    return MaskStats(int(len(rows)), np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]), box)
+
+
+@dataclass
+class Silhouettes:
+    """Rendered silhouettes of N poses, each drawn into a window around the pose.
+
+    area: (N,) pixels inside the image, in full-image pixels; centre: (N, 2) projected object centres;
+    crop: (N, S, S) bool; A: (N, 3, 3) image -> crop maps; depth: (N, S, S) metres of the render.
+    """
+
+    area: np.ndarray
+    centre: np.ndarray
+    crop: np.ndarray
+    A: np.ndarray
+    depth: np.ndarray
+
+    def image_mask(self, i: int, hw: tuple[int, int]) -> np.ndarray:
+        """Silhouette i as a (H, W) bool image mask."""
+        m = cv2.warpAffine(self.crop[i].astype(np.uint8), self.A[i][:2], (hw[1], hw[0]),
+                           flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        return m > 0
+
+
+class PoseEstimator:
+    """A bundle's refiner and scorer with one renderer holding every object's mesh.
+
+    Objects are indices into ``objects`` (centred meshes in metres, ``ObjectModel``); poses are
+    T_cam_obj of the centred mesh, (N, 4, 4) float64.
+    """
+
+    def __init__(self, refiner: PoseRefiner, scorer: PoseScorer, renderer, objects: list[ObjectModel],
+                 silhouette_size: int = 128, provenance: dict | None = None):
+        self.refiner_net, self.scorer_net = refiner, scorer
+        self.renderer = renderer
+        self.objects = list(objects)
+        self.silhouette_size = silhouette_size
+        self.provenance = provenance or {}
+        self._refiners = [PoseRefiner(refiner.model, renderer, i, o.radius, refiner.inputs, refiner.device,
+                                      refiner.batch_size) for i, o in enumerate(self.objects)]
+        self._scorers = [PoseScorer(scorer.model, renderer, i, o.radius, scorer.inputs, scorer.device)
+                         for i, o in enumerate(self.objects)]
+
+    @classmethod
+    def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
+                    device: str = "cpu", batch_size: int = 64, untrained: bool = False,
+                    max_size_ratio: float = 3.0) -> PoseEstimator:
+        """Load a bundle (BundleError on a bad file) and a renderer for ``objects``.
+
+        renderer: a backend name, or a Renderer to share (its meshes are replaced by ``objects``).
+        untrained: random weights of the same networks (the learning-matters comparison).
+        max_size_ratio: refuse meshes more than this factor larger or smaller than the objects the
+        bundle was trained on (when the bundle records them).
+        """
+        from rgbtrack.models.bundle import build_net
+        from rgbtrack.render import make_renderer
+
+        entries = load_bundle(bundle, require=("refiner", "scorer"))
+        trained_on = entries["refiner"].provenance.get("objects") or {}
+        if trained_on:
+            lo, hi = min(trained_on.values()), max(trained_on.values())
+            for o in objects:
+                if not lo / max_size_ratio <= o.diameter <= hi * max_size_ratio:
+                    raise BundleError(f"{o.path}: mesh diameter {o.diameter:.3f} m is far from the objects {bundle} "
+                                      f"was trained on ({lo:.3f}-{hi:.3f} m): wrong units or wrong bundle?")
+        r = make_renderer(renderer) if isinstance(renderer, str) else renderer
+        r.set_meshes([o.mesh for o in objects])
+
+        def net(kind):
+            e = entries[kind]
+            if untrained:
+                torch.manual_seed(0)
+                return build_net(e.kind, e.net).eval().to(device)
+            return e.build().to(device)
+
+        ref = PoseRefiner(net("refiner"), r, 0, 1.0, entries["refiner"].inputs, device, batch_size)
+        sco = PoseScorer(net("scorer"), r, 0, 1.0, entries["scorer"].inputs, device)
+        return cls(ref, sco, r, objects, provenance={"bundle": str(bundle), "untrained": untrained})
+
+    @property
+    def needs_depth(self) -> bool:
+        return bool(self.refiner_net.inputs["depth_input"] or self.scorer_net.inputs["depth_input"])
+
+    def refine(self, obs: Observation, obj: int, T: np.ndarray, iterations: int) -> np.ndarray:
+        """Refine hypotheses T (N, 4, 4) of object ``obj`` ``iterations`` times -> (N, 4, 4)."""
+        return self.refine_many([(obs, obj, T)], iterations)[0]
+
+    def refine_many(self, jobs: list[tuple[Observation, int, np.ndarray]], iterations: int,
+                    observed_xyz: bool | None = None) -> list[np.ndarray]:
+        """Refine several objects' hypotheses together: each network call mixes the jobs' crops.
+        observed_xyz: see ``PoseRefiner.crop_inputs``."""
+        Ts = [np.asarray(T, np.float64).reshape(-1, 4, 4).copy() for _, _, T in jobs]
+        for _ in range(iterations):
+            A, B, radius = [], [], []
+            for (obs, obj, _), T in zip(jobs, Ts, strict=True):
+                a, b, _ = self._refiners[obj].crop_inputs(obs.rgb, obs.depth, obs.K, T, observed_xyz)
+                A.append(a)
+                B.append(b)
+                radius.append(torch.full((len(T),), self.objects[obj].radius))
+            T_all = refine_step(self.refiner_net, torch.cat(A), torch.cat(B), np.concatenate(Ts), torch.cat(radius))
+            Ts = np.split(T_all, np.cumsum([len(T) for T in Ts])[:-1])
+        return Ts
+
+    def score(self, obs: Observation, obj: int, T: np.ndarray) -> np.ndarray:
+        """Scores (N,) of hypotheses T (N, 4, 4), compared as one group; higher is better."""
+        return self._scorers[obj].score(obs.rgb, obs.K, T, depth=obs.depth)
+
+    def silhouettes(self, obs: Observation, obj: int, T: np.ndarray) -> Silhouettes:
+        """Render object ``obj`` at poses T (N, 4, 4) into windows around them (cheaper than full frames)."""
+        T = np.asarray(T, np.float64).reshape(-1, 4, 4)
+        S = self.silhouette_size
+        n = len(T)
+        Ks = np.broadcast_to(obs.K, (n, 3, 3))
+        boxes = box_3d(Ks, T[:, :3, 3], self.objects[obj].radius * 1.05)
+        A = crop_window(boxes, (S, S))
+        ren = self.renderer.render_poses(obj, T, crop_K(obs.K, A), S, S)
+        crop = ren.depth > 0
+        # Crop pixels whose image position falls outside the frame are not comparable with a mask.
+        H, W = obs.hw
+        j = (np.arange(S) + 0.5)
+        u = boxes[:, 0, None] + j[None] * (boxes[:, 2] - boxes[:, 0])[:, None] / S - 0.5
+        v = boxes[:, 1, None] + j[None] * (boxes[:, 3] - boxes[:, 1])[:, None] / S - 0.5
+        inside = ((v >= -0.5) & (v < H - 0.5))[:, :, None] & ((u >= -0.5) & (u < W - 0.5))[:, None, :]
+        px = ((boxes[:, 2] - boxes[:, 0]) / S) * ((boxes[:, 3] - boxes[:, 1]) / S)
+        area = (crop & inside).sum((1, 2)) * px
+        centre = project_points(T[:, None, :3, 3], Ks)[:, 0]
+        return Silhouettes(area=area, centre=centre, crop=crop, A=A, depth=ren.depth)

@@ -1,0 +1,171 @@
+"""Constant-velocity Kalman filter on an object pose, one time step per frame.
+
+Translation is a plain linear state. Rotation lives on SO(3) as an error state (multiplicative filter):
+a nominal rotation ``R`` plus a small rotation-vector error ``phi`` with ``R_true = exp(phi) R``. The
+linear filter runs on ``x = [t, v, phi, w]`` (12,); after each update ``phi`` is folded into ``R`` and
+reset to 0, so the rotation stays on the manifold and rotation residuals never wrap for small errors.
+
+Velocities are per frame: ``v`` in m/frame, ``w`` in rad/frame, a camera-frame rotation vector applied
+on the left, ``R_next = exp(w) R``. Poses are ``T_cam_obj`` (4, 4) float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+_T, _V, _PHI, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+# The measurement is [t, phi]: a translation and the rotation residual log(R_meas R^T).
+_H = np.zeros((6, 12))
+_H[0:3, _T] = np.eye(3)
+_H[3:6, _PHI] = np.eye(3)
+
+
+def _check_pose(T, name):
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    return T
+
+
+def _white_accel_q(std):
+    """(2, 2) covariance of [position, velocity] after one frame of white acceleration noise of ``std``."""
+    return std**2 * np.array([[0.25, 0.5], [0.5, 1.0]])
+
+
+class PoseKalman:
+    """Constant linear and angular velocity filter on ``T_cam_obj``; call ``reset`` first.
+
+    A frame with a measurement is ``predict()`` then ``update(T_meas)``; a frame without one (object
+    hidden, tracking lost) is ``predict()`` alone, and the uncertainty grows.
+
+    Args:
+        q_trans: std of the unmodelled translational acceleration, m/frame^2 (0.005 at 30 fps is
+            about 4.5 m/s^2, a brisk hand motion).
+        q_rot: std of the unmodelled angular acceleration, rad/frame^2 (0.03 at 30 fps is about
+            27 rad/s^2).
+        r_trans: default std of a measured translation, m, per axis.
+        r_rot: default std of a measured rotation, rad, per rotation-vector component.
+        p0_vel: std of the initial translational velocity after ``reset``, m/frame (0.01 = 0.3 m/s).
+        p0_angvel: std of the initial angular velocity after ``reset``, rad/frame (0.05 = 86 deg/s).
+    """
+
+    def __init__(
+        self,
+        q_trans: float = 0.005,
+        q_rot: float = 0.03,
+        r_trans: float = 0.005,
+        r_rot: float = 0.05,
+        p0_vel: float = 0.01,
+        p0_angvel: float = 0.05,
+    ):
+        for name, value in [
+            ("q_trans", q_trans),
+            ("q_rot", q_rot),
+            ("r_trans", r_trans),
+            ("r_rot", r_rot),
+            ("p0_vel", p0_vel),
+            ("p0_angvel", p0_angvel),
+        ]:
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+        self.q_trans, self.q_rot = float(q_trans), float(q_rot)
+        self.r_trans, self.r_rot = float(r_trans), float(r_rot)
+        self.p0_vel, self.p0_angvel = float(p0_vel), float(p0_angvel)
+
+        self._Q = np.zeros((12, 12))
+        for blocks, std in [((_T, _V), q_trans), ((_PHI, _W), q_rot)]:
+            q = _white_accel_q(std)
+            for i, bi in enumerate(blocks):
+                for j, bj in enumerate(blocks):
+                    self._Q[bi, bj] = q[i, j] * np.eye(3)
+
+        self._x: np.ndarray | None = None  # (12,) [t, v, phi, w]; phi is 0 between calls
+        self._R: Rotation | None = None  # nominal rotation
+        self._P: np.ndarray | None = None  # (12, 12) covariance
+
+    def reset(self, T0: np.ndarray) -> None:
+        """Start at pose T0 (4, 4) with zero velocity, e.g. after a registration."""
+        T0 = _check_pose(T0, "T0")
+        self._R = Rotation.from_matrix(T0[:3, :3])
+        self._x = np.zeros(12)
+        self._x[_T] = T0[:3, 3]
+        # T0 is itself a measurement, so it starts as uncertain as one.
+        stds = np.repeat([self.r_trans, self.p0_vel, self.r_rot, self.p0_angvel], 3)
+        self._P = np.diag(stds**2)
+
+    @property
+    def initialized(self) -> bool:
+        return self._x is not None
+
+    def _require_init(self):
+        if self._x is None:
+            raise RuntimeError("PoseKalman is not initialised: call reset(T0) first")
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Current pose estimate T_cam_obj (4, 4)."""
+        self._require_init()
+        T = np.eye(4)
+        T[:3, :3] = self._R.as_matrix()
+        T[:3, 3] = self._x[_T]
+        return T
+
+    @property
+    def velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """(v (3,) m/frame, w (3,) rad/frame camera-frame rotation vector)."""
+        self._require_init()
+        return self._x[_V].copy(), self._x[_W].copy()
+
+    @property
+    def position_std(self) -> np.ndarray:
+        """(3,) std of the translation estimate, m per axis."""
+        self._require_init()
+        return np.sqrt(np.diag(self._P)[_T])
+
+    def predict(self) -> np.ndarray:
+        """Advance one frame at constant velocity and return the predicted pose (4, 4)."""
+        self._require_init()
+        w = self._x[_W]
+        exp_w = Rotation.from_rotvec(w)
+        F = np.eye(12)
+        F[_T, _V] = np.eye(3)
+        # To first order exp(w + dw) exp(phi) R = exp(R_w phi + dw) exp(w) R with R_w = exp(w): the error
+        # turns with the nominal rotation and picks up the angular-velocity error.
+        F[_PHI, _PHI] = exp_w.as_matrix()
+        F[_PHI, _W] = np.eye(3)
+        self._x[_T] += self._x[_V]
+        self._R = exp_w * self._R
+        self._P = F @ self._P @ F.T + self._Q
+        return self.pose
+
+    def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None) -> np.ndarray:
+        """Fuse a measured pose (4, 4) and return the filtered pose (4, 4).
+
+        r_trans (m) and r_rot (rad) override the constructor's measurement stds for this call, e.g. to
+        trust a low-scoring refinement less.
+        """
+        self._require_init()
+        T_meas = _check_pose(T_meas, "T_meas")
+        r_trans = self.r_trans if r_trans is None else float(r_trans)
+        r_rot = self.r_rot if r_rot is None else float(r_rot)
+        if not (r_trans > 0 and r_rot > 0):
+            raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
+        R_meas = np.diag(np.repeat([r_trans, r_rot], 3) ** 2)
+
+        # phi is 0 before the update, so the rotation innovation is the residual itself.
+        residual = (Rotation.from_matrix(T_meas[:3, :3]) * self._R.inv()).as_rotvec()
+        innovation = np.concatenate([T_meas[:3, 3] - self._x[_T], residual])
+        S = _H @ self._P @ _H.T + R_meas
+        K = np.linalg.solve(S, _H @ self._P).T  # P H^T S^-1, S and P symmetric
+        self._x = self._x + K @ innovation
+        # Joseph form keeps P symmetric positive definite.
+        A = np.eye(12) - K @ _H
+        self._P = A @ self._P @ A.T + K @ R_meas @ K.T
+
+        self._R = Rotation.from_rotvec(self._x[_PHI]) * self._R
+        self._x[_PHI] = 0.0
+        return self.pose

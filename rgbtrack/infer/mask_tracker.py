@@ -1,0 +1,596 @@
+"""2D mask trackers: the object's visible mask in each RGB frame, from the first frame's mask.
+
+The pose tracker runs one beside itself and reads its masks to detect tracking loss (mask too small, mask
+centre far from the projected pose, mask area far from the rendered area) and to trigger re-registration.
+A mask derived from the pose tracker's own pose cannot detect drift, so every tracker here finds the object
+in the image: the ``prior`` of ``step`` (the mask rendered at the predicted pose) only says where to look.
+
+Kinds (``make_mask_tracker``):
+
+- ``color`` (default): colour histograms of the object and its surroundings; offline, no weights, about 2 ms
+  a 640x480 frame on one core.
+- ``sam2``, ``xmem``: adapters of the SAM2 video predictor and of XMem. They need their packages and
+  checkpoints, which this project does not install, so they are untested here.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tempfile
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# 8-bit conversions from RGB and the number of values of each channel after it (OpenCV's 8-bit hue is 0..179).
+_COLOR_SPACES = {
+    "rgb": (None, (256, 256, 256)),
+    "hsv": (cv2.COLOR_RGB2HSV, (180, 256, 256)),
+    "lab": (cv2.COLOR_RGB2LAB, (256, 256, 256)),
+    "ycrcb": (cv2.COLOR_RGB2YCrCb, (256, 256, 256)),
+}
+_FAR_STRIDE = 4  # pixel stride of the whole-frame background update
+# The normalisation both SAM2 and XMem were trained with.
+_IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+_IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+Box = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, end-exclusive
+
+
+class MaskTrackerError(RuntimeError):
+    """A mask tracker that cannot be built: missing package or checkpoint (one-line message naming it)."""
+
+
+def _check_rgb(rgb: np.ndarray) -> np.ndarray:
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.dtype} {rgb.shape}")
+    return rgb
+
+
+def _check_mask(mask: np.ndarray, shape: tuple[int, int], name: str) -> np.ndarray:
+    mask = np.asarray(mask)
+    if mask.shape != shape:
+        raise ValueError(f"{name} must be (H, W) = {shape} like rgb, got {mask.shape}")
+    return np.ascontiguousarray(mask, dtype=bool)
+
+
+def _bbox(mask: np.ndarray) -> Box | None:
+    """Box of a (H, W) bool or 0/1 uint8 mask; None when it is empty."""
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    return None if w == 0 else (x, y, x + w, y + h)
+
+
+def _union(boxes: list[Box]) -> Box:
+    x0, y0, x1, y1 = zip(*boxes, strict=True)
+    return min(x0), min(y0), max(x1), max(y1)
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray:
+    """(x, y) mean pixel of a non-empty (H, W) bool or 0/1 uint8 mask."""
+    m = cv2.moments(mask.view(np.uint8), binaryImage=True)
+    return np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 0/1 -> the same with the holes of every blob filled (letters, stripes, highlights)."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    out = np.zeros_like(mask)
+    cv2.drawContours(out, contours, -1, 1, thickness=cv2.FILLED)
+    return out
+
+
+def _normalised(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> (3, H, W) float32 with the ImageNet mean and std."""
+    return ((rgb.astype(np.float32) / 255 - _IMAGENET_MEAN) / _IMAGENET_STD).transpose(2, 0, 1)
+
+
+class MaskTracker(ABC):
+    """Tracks one object's visible 2D mask through a sequence of RGB frames.
+
+    ``init`` takes the first frame and its mask; ``step`` takes each later frame and returns the object's
+    mask found in it, empty when the object is not seen (fully occluded, out of the frame, lost).
+    """
+
+    def init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        """Starts a sequence. rgb: (H, W, 3) uint8; mask: (H, W) bool, the object's visible pixels.
+
+        Raises:
+            ValueError: wrong shapes or dtype, or an empty mask.
+        """
+        rgb = _check_rgb(rgb)
+        mask = _check_mask(mask, rgb.shape[:2], "mask")
+        if not mask.any():
+            raise ValueError("mask is empty: the first frame's mask must show the object")
+        self._shape = rgb.shape[:2]
+        self._init(rgb, mask)
+
+    def step(self, rgb: np.ndarray, prior: np.ndarray | None = None) -> np.ndarray:
+        """The object's mask in the next frame.
+
+        Args:
+            rgb: (H, W, 3) uint8, the size of the first frame.
+            prior: optional (H, W) bool, e.g. the mask rendered at the pose tracker's predicted pose: where to
+                look. The returned mask comes from the image and may disagree with it.
+        Returns:
+            (H, W) bool, empty when the object is not seen.
+        Raises:
+            RuntimeError: ``init`` was not called.
+            ValueError: rgb or prior of the wrong shape.
+        """
+        if not hasattr(self, "_shape"):
+            raise RuntimeError(f"{type(self).__name__}.step called before init")
+        rgb = _check_rgb(rgb)
+        if rgb.shape[:2] != self._shape:
+            raise ValueError(f"rgb is {rgb.shape[:2]}, the first frame was {self._shape}")
+        if prior is not None:
+            prior = _check_mask(prior, self._shape, "prior")
+        return self._step(rgb, prior)
+
+    @abstractmethod
+    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        """init with checked inputs: rgb (H, W, 3) uint8, mask (H, W) bool, not empty."""
+
+    @abstractmethod
+    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+        """step with checked inputs: rgb (H, W, 3) uint8, prior (H, W) bool or None -> (H, W) bool."""
+
+
+class ColorMaskTracker(MaskTracker):
+    """Colour-histogram mask tracker: the object's colours against its surroundings' colours.
+
+    Colour model: a foreground histogram (object pixels) and a background histogram give each colour bin
+    P(object | colour) = (f + eps) / (f + b + 2 eps), f and b normalised; a colour seen in neither gets 0.5.
+    The background histogram averages two: the ring around the object (the search window outside the mask)
+    and the rest of the frame (while tracking, every 4th pixel outside the search window).
+
+    Each frame, inside a search window only: pixels with P >= ``threshold`` are candidates, pixels with
+    P >= ``seed_threshold`` seeds (hysteresis: colours never seen on the object cannot make a detection on
+    their own, but a new face next to known ones joins it). The candidates are cleaned (opening, then a
+    closing sized to the object) and split into connected components. A component needs ``min_seeds`` seeds
+    and at most ``max_growth`` times the object's last confident area and box side (an object merged with an
+    occluder of a new colour is too big). A component found while the object was missing, or one not
+    touching the last mask's box and its motion, is a re-found object: it needs ``reacquire_area`` of the
+    confident area and colours like the object's (Bhattacharyya coefficient >= ``reacquire_similarity`` on
+    the coarse ``similarity_bins``). The component with the most seeds, discounted by its distance from
+    where the object is expected (the prior's centre, the last mask's moved by its motion), wins; accepted
+    components near it join it (an object cut in two by an occluder edge) and holes are filled.
+
+    Search window: the prior's box when one is given, joined with the last mask's box, that box moved by the
+    last motion and a box of the last confident mask's size (a partly hidden object may come back whole),
+    enlarged ``window_scale`` times plus ``window_margin`` px a side. While the object is missing the window
+    grows each frame and is the whole image after ``search_all_after`` frames; a mask found after a loss
+    keeps the whole-image search on until a confident one confirms it, so a distractor found meanwhile is
+    dropped when the object comes back. Whole-image searches teach the background model what is in front of
+    the object (an occluder) or around it.
+
+    The models follow the object slowly, from confident masks only (area within ``confident_area`` of the
+    last confident one): the foreground histogram blends in the mask's colours at rate ``fg_rate``, the
+    background ones the ring and the rest of the frame at ``bg_rate``; the background learns faster, so that
+    an occluder coming near the object is background before it touches it.
+
+    The defaults were chosen with ``scripts/bench_mask_tracker.py`` on gen_data sequences (640x480, box and
+    demo objects): hsv with (32, 16, 8) bins beat rgb, lab, ycrcb and other bin counts there.
+
+    Args:
+        color_space: "rgb", "hsv", "lab" or "ycrcb" (8-bit OpenCV conversions).
+        bins: histogram bins per channel; 1 ignores a channel (e.g. (30, 32, 1) is a hue-saturation histogram).
+        window_scale: search window = expected box enlarged this many times about its centre ...
+        window_margin: ... plus this many px on each side.
+        threshold: P(object | colour) of candidate pixels.
+        seed_threshold: P(object | colour) of seed pixels.
+        eps: added to both normalised histograms: how much evidence a bin needs before it counts.
+        fg_rate, bg_rate: exponential blend rates of the foreground and background histograms.
+        min_area: masks smaller than this (px) are returned empty.
+        min_seeds: seed pixels a component needs.
+        max_growth: a component's area and box sides at most this many times the last confident mask's.
+        reacquire_area: area of a re-found component, at least this fraction of the last confident mask's.
+        reacquire_similarity: Bhattacharyya coefficient of a re-found component's colours with the object's.
+        similarity_bins: per-channel bins of that comparison (at most ``bins``; a few hundred pixels fill the
+            fine histogram too sparsely to compare). (4, 4, 1) in "hsv": hue x saturation, shading-blind.
+        search_all_after: missing frames after which the whole image is searched.
+        confident_area: (lo, hi) ratio of a mask's area to the last confident one for it to update the models.
+    """
+
+    def __init__(
+        self,
+        color_space: str = "hsv",
+        bins: tuple[int, int, int] = (32, 16, 8),
+        window_scale: float = 2.0,
+        window_margin: int = 24,
+        threshold: float = 0.45,
+        seed_threshold: float = 0.7,
+        eps: float = 1e-4,
+        fg_rate: float = 0.1,
+        bg_rate: float = 0.2,
+        min_area: int = 40,
+        min_seeds: int = 10,
+        max_growth: float = 2.5,
+        reacquire_area: float = 0.25,
+        reacquire_similarity: float = 0.65,
+        similarity_bins: tuple[int, int, int] = (4, 4, 1),
+        search_all_after: int = 3,
+        confident_area: tuple[float, float] = (0.6, 1.6),
+    ):
+        if color_space not in _COLOR_SPACES:
+            raise ValueError(f"color_space {color_space!r}: choose one of {sorted(_COLOR_SPACES)}")
+        bins = tuple(int(b) for b in bins)
+        if len(bins) != 3 or min(bins) < 1 or bins[0] * bins[1] * bins[2] > 65536:
+            raise ValueError(f"bins must be 3 positive ints (one per channel), at most 65536 in all, got {bins}")
+        coarse = tuple(int(c) for c in similarity_bins)
+        if len(coarse) != 3 or not all(1 <= c <= b for c, b in zip(coarse, bins, strict=True)):
+            raise ValueError(f"similarity_bins must be 3 ints in 1..bins {bins}, got {similarity_bins}")
+        if not 0.0 < threshold <= seed_threshold < 1.0:
+            raise ValueError(f"need 0 < threshold <= seed_threshold < 1, got {threshold}, {seed_threshold}")
+        self.color_space = color_space
+        self.bins = bins
+        self.window_scale = float(window_scale)
+        self.window_margin = int(window_margin)
+        self.threshold = float(threshold)
+        self.seed_threshold = float(seed_threshold)
+        self.eps = float(eps)
+        self.fg_rate = float(fg_rate)
+        self.bg_rate = float(bg_rate)
+        self.min_area = int(min_area)
+        self.min_seeds = int(min_seeds)
+        self.max_growth = float(max_growth)
+        self.reacquire_area = float(reacquire_area)
+        self.reacquire_similarity = float(reacquire_similarity)
+        self.similarity_bins = coarse
+        self.search_all_after = int(search_all_after)
+        self.confident_area = (float(confident_area[0]), float(confident_area[1]))
+
+        self._code, levels = _COLOR_SPACES[color_space]
+        self._n_bins = bins[0] * bins[1] * bins[2]
+        # value -> its channel's share of the flat bin index
+        strides = (bins[1] * bins[2], bins[2], 1)
+        self._luts = [(np.minimum(np.arange(256), n - 1) * b // n * s).astype(np.uint16)
+                      for n, b, s in zip(levels, bins, strides, strict=True)]
+        fine = np.unravel_index(np.arange(self._n_bins), bins)
+        self._coarse = np.ravel_multi_index([f * c // b for f, c, b in zip(fine, coarse, bins, strict=True)], coarse)
+        self._n_coarse = coarse[0] * coarse[1] * coarse[2]
+
+    # --- colour models -------------------------------------------------------------------------------------
+
+    def _index(self, rgb: np.ndarray) -> np.ndarray:
+        """(h, w, 3) uint8 RGB -> (h, w) uint16 flat histogram bin of each pixel."""
+        img = rgb if self._code is None else cv2.cvtColor(rgb, self._code)
+        # take() is numpy's fastest gather; cv2.calcBackProject is no option, it reads a 3D numpy histogram
+        # as a 2D multi-channel one
+        idx = self._luts[0].take(img[..., 0])
+        idx += self._luts[1].take(img[..., 1])
+        idx += self._luts[2].take(img[..., 2])
+        return idx
+
+    def _hist(self, idx: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+        """Normalised histogram (n_bins,) of the bins idx (h, w) under mask (h, w) bool; None when empty."""
+        h = np.bincount(idx[mask], minlength=self._n_bins).astype(np.float64)
+        total = h.sum()
+        return h / total if total > 0 else None
+
+    def _blend(self, model: str, idx: np.ndarray, mask: np.ndarray, rate: float) -> None:
+        h = self._hist(idx, mask)
+        if h is not None:
+            setattr(self, model, (1 - rate) * getattr(self, model) + rate * h)
+
+    def _update_table(self) -> None:
+        # P(object | colour) as 0..255: a window's probabilities are then one uint8 gather
+        bg = 0.5 * (self._bg_near + self._bg_far)
+        p = (self._fg + self.eps) / (self._fg + bg + 2 * self.eps)
+        self._table = np.round(p * 255).astype(np.uint8)
+
+    def _update_far(self, rgb: np.ndarray) -> None:
+        # the frame outside the search window: backgrounds that come into view (the camera moves) are known
+        # before the object comes near them, and the object's faces not seen yet are not in it
+        s = _FAR_STRIDE
+        far = self._index(np.ascontiguousarray(rgb[::s, ::s]))
+        outside = np.ones(far.shape, bool)
+        x0, y0, x1, y1 = self._expand(self._box, self.window_scale)
+        outside[y0 // s : -(-y1 // s), x0 // s : -(-x1 // s)] = False
+        self._blend("_bg_far", far, outside, self.bg_rate)
+
+    def _similarity(self, idx: np.ndarray, labels: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Bhattacharyya coefficients (n_which,) of the chosen components' colours with the object model.
+
+        idx, labels: (h, w) bins and component labels; which: (n_labels,) bool, the components to compare.
+        """
+        n = self._n_coarse
+        rank = np.cumsum(which) - 1
+        sel = which[labels]
+        k = int(which.sum())
+        h = np.bincount(rank[labels[sel]] * n + self._coarse.take(idx[sel]), minlength=k * n).reshape(k, n)
+        f = np.bincount(self._coarse, weights=self._fg, minlength=n)
+        return np.sqrt(h / h.sum(1, keepdims=True) * f).sum(1)
+
+    # --- search window -------------------------------------------------------------------------------------
+
+    def _expand(self, box: Box, scale: float) -> Box:
+        H, W = self._shape
+        x0, y0, x1, y1 = box
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        hw = (x1 - x0) * scale / 2 + self.window_margin
+        hh = (y1 - y0) * scale / 2 + self.window_margin
+        return (max(0, int(cx - hw)), max(0, int(cy - hh)), min(W, int(np.ceil(cx + hw))),
+                min(H, int(np.ceil(cy + hh))))
+
+    def _motion_box(self) -> Box:
+        """The last mask's box joined with that box moved by the last motion."""
+        x0, y0, x1, y1 = self._box
+        dx, dy = np.round(self._velocity).astype(int)
+        return _union([self._box, (x0 + dx, y0 + dy, x1 + dx, y1 + dy)])
+
+    def _window(self, prior_box: Box | None) -> Box:
+        H, W = self._shape
+        if self._missing >= self.search_all_after or self._unconfirmed:
+            return 0, 0, W, H
+        (cx, cy), (w, h) = self._centre, self._confident_wh
+        boxes = [self._motion_box(), (int(cx - w / 2), int(cy - h / 2), int(cx + w / 2) + 1, int(cy + h / 2) + 1)]
+        if prior_box is not None:
+            boxes.append(prior_box)
+        return self._expand(_union(boxes), self.window_scale * (1 + self._missing))
+
+    # --- tracking ------------------------------------------------------------------------------------------
+
+    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        idx = self._index(rgb)
+        self._fg = self._hist(idx, mask)
+        self._box = _bbox(mask)
+        x0, y0, x1, y1 = self._expand(self._box, self.window_scale)
+        ring = np.zeros_like(mask)
+        ring[y0:y1, x0:x1] = True
+        ring &= ~mask
+        zeros = np.zeros_like(self._fg)
+        self._bg_near = self._hist(idx, ring) if ring.any() else zeros
+        self._bg_far = self._hist(idx, ~mask) if not mask.all() else zeros
+        self._update_table()
+        self._confident_area = int(np.count_nonzero(mask))
+        self._confident_wh = (self._box[2] - self._box[0], self._box[3] - self._box[1])
+        self._centre = self._anchor = _centroid(mask)
+        self._velocity = np.zeros(2)
+        self._missing = 0  # frames in a row with nothing found
+        self._since_confident = 0  # frames since the last confident mask
+        self._unconfirmed = False  # a mask was found after a loss, no confident one yet
+
+    def _components(self, idx: np.ndarray, prob: np.ndarray, offset: tuple[int, int], searching: bool):
+        """Connected candidate components of a window and which of them may be the object.
+
+        idx, prob: (h, w) bins and uint8 P(object | colour) of the window; offset: its (x0, y0) in the image.
+        Returns labels (h, w) int32, centroids (n, 2) image px, seeds (n,) and ok (n,) bool.
+        """
+        cand = (prob >= round(self.threshold * 255)).view(np.uint8)
+        k = max(3, int(np.sqrt(self._confident_area) / 10) | 1)  # small objects keep their thin parts
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        seeds = np.bincount(labels[prob >= round(self.seed_threshold * 255)], minlength=n)
+        seeds[0] = 0  # the background label
+        left, top, w, h, areas = (stats[:, i] for i in range(5))
+        left, top = left + offset[0], top + offset[1]
+        longest = self.max_growth * max(self._confident_wh)
+        ok = (seeds >= self.min_seeds) & (areas <= self.max_growth * self._confident_area)
+        ok &= (w <= longest) & (h <= longest)
+        refound = ok.copy()
+        if not searching:
+            bx0, by0, bx1, by1 = self._motion_box()
+            refound &= (left >= bx1) | (top >= by1) | (left + w <= bx0) | (top + h <= by0)
+        ok[refound] &= areas[refound] >= self.reacquire_area * self._confident_area
+        refound &= ok
+        if refound.any():
+            ok[refound] = self._similarity(idx, labels, refound) >= self.reacquire_similarity
+        return labels, cents + offset, seeds, ok
+
+    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+        prior_box = None if prior is None else _bbox(prior)
+        x0, y0, x1, y1 = window = self._window(prior_box)
+        idx = self._index(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+        prob = self._table.take(idx)
+        searching = bool(self._missing or self._unconfirmed)
+        labels, cents, seeds, ok = self._components(idx, prob, (x0, y0), searching)
+        if window == (0, 0, *self._shape[::-1]):
+            # what is not the object in a whole-image search is background, e.g. an occluder in front of it
+            s = _FAR_STRIDE
+            self._blend("_bg_far", idx[::s, ::s], ~ok[labels[::s, ::s]], self.bg_rate)
+            self._update_table()
+        if not ok.any():
+            return self._lost()
+
+        # expected near the prior or the last mask moved by its motion; while searching near the last
+        # confident mask, with a spread growing with the time since
+        expect = [self._anchor if searching else self._centre + self._velocity]
+        if prior_box is not None:
+            expect.append(_centroid(prior))
+        size = np.sqrt(self._confident_area)
+        d = np.min([np.linalg.norm(cents - e, axis=1) for e in expect], axis=0)
+        d /= size * (1.5 + np.sqrt(self._since_confident))
+        best = int(np.argmax(np.where(ok, seeds * np.exp(-0.5 * d * d), -1.0)))
+        keep = ok & (np.linalg.norm(cents - cents[best], axis=1) < size)
+        chosen = _fill_holes(keep[labels].view(np.uint8))
+        area = int(np.count_nonzero(chosen))
+        if area < self.min_area:
+            return self._lost()
+
+        mask = np.zeros(self._shape, bool)
+        mask[y0:y1, x0:x1] = chosen.view(bool)
+        centre = _centroid(chosen) + (x0, y0)
+        bx0, by0, bx1, by1 = _bbox(chosen)
+        self._velocity = np.zeros(2) if searching else centre - self._centre
+        self._centre, self._box, self._missing = centre, (bx0 + x0, by0 + y0, bx1 + x0, by1 + y0), 0
+        lo, hi = self.confident_area
+        confident = lo <= area / self._confident_area <= hi
+        self._unconfirmed = searching and not confident
+        if not confident:
+            self._since_confident += 1
+            return mask
+        self._anchor, self._since_confident = centre, 0
+        self._confident_area = area
+        self._confident_wh = (self._box[2] - self._box[0], self._box[3] - self._box[1])
+        self._blend("_fg", idx, chosen.view(bool), self.fg_rate)
+        self._blend("_bg_near", idx, cv2.dilate(chosen, np.ones((5, 5), np.uint8)) == 0, self.bg_rate)
+        self._update_far(rgb)
+        self._update_table()
+        return mask
+
+    def _lost(self) -> np.ndarray:
+        self._missing += 1
+        self._since_confident += 1
+        self._velocity = np.zeros(2)
+        return np.zeros(self._shape, bool)
+
+
+def _import(module: str, what: str, package: str, install: str):
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise MaskTrackerError(f"{what} adapter needs the `{package}` package ({install}); not installed ({e})") from e
+
+
+def _checkpoint(path: str | Path, what: str) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise MaskTrackerError(f"{path}: {what} checkpoint not found")
+    return path
+
+
+class _LatestFrames:
+    """The frames a streamed SAM2 state reads, by frame index: the first one and the newest only."""
+
+    def __init__(self, first):
+        self.frames = {0: first}
+        self.count = 1
+
+    def append(self, frame) -> None:
+        if self.count > 1:
+            del self.frames[self.count - 1]
+        self.frames[self.count] = frame
+        self.count += 1
+
+    def __getitem__(self, i: int):
+        return self.frames[i]
+
+    def __len__(self) -> int:
+        return self.count
+
+
+class Sam2MaskTracker(MaskTracker):
+    """The SAM2 video predictor (``sam2.build_sam.build_sam2_video_predictor``), fed one frame at a time.
+
+    UNTESTED: the ``sam2`` package and its checkpoints cannot be installed on the machine this was written on;
+    the wiring follows the facebookresearch/sam2 sources (``init_state``, ``add_new_mask``,
+    ``propagate_in_video``). sam2 has no streaming API (its issues #134 and #388): ``init_state`` reads a
+    folder of JPEG frames, so frame 0 goes through one, and each later frame is appended to the state's
+    ``images`` / ``num_frames`` before ``propagate_in_video`` runs on that frame alone. Only the first and the
+    newest frame are kept (SAM2's memory holds encoded features, not frames). The prior is not used: SAM2
+    tracks from its own memory of the image.
+
+    Args:
+        checkpoint: e.g. ``sam2.1_hiera_small.pt``.
+        model_cfg: its config name in the sam2 package, e.g. ``configs/sam2.1/sam2.1_hiera_s.yaml``.
+        device: torch device.
+    Raises:
+        MaskTrackerError: the checkpoint file or the ``sam2`` package is missing.
+    """
+
+    def __init__(self, checkpoint: str | Path, model_cfg: str, device: str = "cpu"):
+        self.checkpoint = _checkpoint(checkpoint, "SAM2")
+        install = "pip install git+https://github.com/facebookresearch/sam2.git"
+        build_sam = _import("sam2.build_sam", "SAM2", "sam2", install)
+        import torch
+
+        self._torch = torch
+        self._predictor = build_sam.build_sam2_video_predictor(model_cfg, str(self.checkpoint), device=device)
+
+    def _frame(self, rgb: np.ndarray, like):
+        s = self._predictor.image_size
+        img = _normalised(cv2.resize(rgb, (s, s), interpolation=cv2.INTER_LINEAR))
+        return self._torch.from_numpy(img).to(like.dtype)
+
+    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        with tempfile.TemporaryDirectory() as tmp:
+            cv2.imwrite(str(Path(tmp) / "00000.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_JPEG_QUALITY, 100])
+            self._state = self._predictor.init_state(video_path=tmp, offload_video_to_cpu=True)
+        self._state["images"] = _LatestFrames(self._state["images"][0])
+        self._predictor.add_new_mask(self._state, frame_idx=0, obj_id=1, mask=mask)
+
+    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+        frames = self._state["images"]
+        frames.append(self._frame(rgb, frames[0]))
+        self._state["num_frames"] = len(frames)
+        t = len(frames) - 1
+        for _, _, masks in self._predictor.propagate_in_video(self._state, start_frame_idx=t,
+                                                              max_frame_num_to_track=0):
+            return (masks[0, 0] > 0).cpu().numpy()
+        raise RuntimeError(f"SAM2 propagate_in_video returned no mask for frame {t}")
+
+
+# XMem's evaluation defaults (eval.py of hkchengrex/XMem)
+_XMEM_CONFIG = {
+    "top_k": 30, "mem_every": 5, "deep_update_every": -1, "enable_long_term": True,
+    "enable_long_term_count_usage": True, "num_prototypes": 128, "min_mid_term_frames": 5,
+    "max_mid_term_frames": 10, "max_long_term_elements": 10000,
+}
+
+
+class XMemMaskTracker(MaskTracker):
+    """XMem (``model.network.XMem`` + ``inference.inference_core.InferenceCore`` of hkchengrex/XMem).
+
+    UNTESTED: XMem and its checkpoints cannot be installed on the machine this was written on; the wiring
+    follows XMem's ``eval.py`` and its main-branch ``InferenceCore.step`` (image (3, H, W), mask (objects, H,
+    W)). XMem is not a pip package: its repository must be on ``PYTHONPATH``. The prior is not used: XMem
+    tracks from its own memory of the image.
+
+    Args:
+        checkpoint: e.g. ``XMem.pth``.
+        device: torch device.
+    Raises:
+        MaskTrackerError: the checkpoint file or the XMem code is missing.
+    """
+
+    def __init__(self, checkpoint: str | Path, device: str = "cpu"):
+        self.checkpoint = _checkpoint(checkpoint, "XMem")
+        install = "clone https://github.com/hkchengrex/XMem and put it on PYTHONPATH"
+        network = _import("model.network", "XMem", "XMem", install)
+        self._core_module = _import("inference.inference_core", "XMem", "XMem", install)
+        import torch
+
+        self._torch = torch
+        self.device = torch.device(device)
+        weights = torch.load(self.checkpoint, map_location=self.device)
+        # the network's sizes, read from the weights as XMem does (its own loader has no map_location)
+        hidden = weights.get("decoder.hidden_update.transform.weight")
+        self._config = dict(_XMEM_CONFIG, key_dim=weights["key_proj.key_proj.weight"].shape[0],
+                            value_dim=weights["value_encoder.fuser.block2.conv2.weight"].shape[0],
+                            hidden_dim=0 if hidden is None else hidden.shape[0] // 3)
+        self._net = network.XMem(dict(self._config), None).to(self.device).eval()
+        self._net.load_weights(weights, init_as_zero_if_needed=True)
+
+    def _image(self, rgb: np.ndarray):
+        return self._torch.from_numpy(_normalised(rgb)).to(self.device)
+
+    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        torch = self._torch
+        self._core = self._core_module.InferenceCore(self._net, config=dict(self._config))
+        self._core.set_all_labels([1])
+        with torch.no_grad():
+            self._core.step(self._image(rgb), torch.from_numpy(mask[None]).float().to(self.device), [1])
+
+    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+        with self._torch.no_grad():
+            prob = self._core.step(self._image(rgb))  # (1 + objects, H, W), background first
+        return (prob.argmax(0) == 1).cpu().numpy()
+
+
+_KINDS = {"color": ColorMaskTracker, "sam2": Sam2MaskTracker, "xmem": XMemMaskTracker}
+
+
+def make_mask_tracker(kind: str = "color", **kwargs) -> MaskTracker:
+    """A mask tracker of ``kind`` ("color", "sam2", "xmem") built with ``kwargs``.
+
+    Raises:
+        ValueError: unknown kind.
+        MaskTrackerError: an adapter's package or checkpoint is missing.
+    """
+    if kind not in _KINDS:
+        raise ValueError(f"mask tracker kind {kind!r}: choose one of {', '.join(_KINDS)}")
+    return _KINDS[kind](**kwargs)

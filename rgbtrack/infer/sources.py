@@ -1,0 +1,115 @@
+"""What ``python -m rgbtrack.track`` reads: a FoundationPose demo folder or one BOP scene.
+
+Either way the tracker gets only what it may see: the RGB frames (and depth if present, used only in the
+"+ depth" mode), K, the mesh and the FIRST frame's mask. Ground truth of later frames is never opened.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rgbtrack.data.bop import BOP_PATHS, MM_PER_M, BopDataset, _read_image_bop
+from rgbtrack.data.demo_layout import DEMO_PATHS, DemoSequence
+from rgbtrack.data.io import read_image
+
+
+@dataclass
+class TrackInput:
+    """A sequence to track.
+
+    name: for logs; K: (3, 3); frame_ids: (N,) image ids (BOP im_id, or the frame index); first_mask:
+    (H, W) bool; mesh_path and units: the object mesh; scene_id / obj_id: for the BOP results CSV.
+    """
+
+    name: str
+    K: np.ndarray
+    frame_ids: list[int]
+    first_mask: np.ndarray
+    mesh_path: Path
+    units: str
+    scene_id: int
+    obj_id: int
+    _rgb: callable
+    _depth: callable
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def rgb(self, i: int) -> np.ndarray:
+        """(H, W, 3) uint8 of the i-th frame."""
+        return self._rgb(i)
+
+    def depth(self, i: int) -> np.ndarray | None:
+        """(H, W) float32 metres of the i-th frame, None without depth."""
+        return self._depth(i)
+
+
+def _check_mask(mask: np.ndarray, rgb: np.ndarray, path: Path) -> np.ndarray:
+    if mask.shape[:2] != rgb.shape[:2]:
+        raise ValueError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but the frames are "
+                         f"{rgb.shape[1]}x{rgb.shape[0]}")
+    mask = mask > 0 if mask.ndim == 2 else np.any(mask > 0, axis=2)
+    if not mask.any():
+        raise ValueError(f"{path}: the first-frame mask is empty")
+    return mask
+
+
+def open_demo(seq_dir: Path, units: str, mesh: str | None = None) -> TrackInput:
+    """A FoundationPose demo folder: rgb/*.png, masks/<first>.png, cam_K.txt, mesh/*.obj, optional depth/."""
+    seq = DemoSequence(seq_dir)
+    first = seq.rgb_paths[0].stem
+    mask_path = seq_dir / DEMO_PATHS["mask"].format(stem=first)
+    if not mask_path.is_file():
+        raise FileNotFoundError(f"{mask_path}: first-frame mask missing (masks/{first}.png)")
+    mesh_path = Path(mesh) if mesh else seq.mesh_path
+    if mesh_path is None:
+        raise FileNotFoundError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
+    first_mask = _check_mask(read_image(mask_path), seq.rgb(0), mask_path)
+    return TrackInput(name=seq_dir.name, K=seq.K, frame_ids=list(range(len(seq))), first_mask=first_mask,
+                      mesh_path=mesh_path, units=units, scene_id=0, obj_id=1, _rgb=seq.rgb, _depth=seq.depth)
+
+
+def open_bop_scene(scene_path: Path, obj_id: int, mesh: str | None = None) -> TrackInput:
+    """One BOP scene folder (DATASET/SPLIT/SCENE): its frames, the first frame's K and the first frame's
+    visible mask of ``obj_id``; the mesh is the dataset's PLY (millimetres) unless ``mesh`` is given."""
+    ds = BopDataset(scene_path.parent.parent, scene_path.parent.name)
+    scene_id = int(scene_path.name)
+    im_ids = ds.im_ids(scene_id)
+    first = im_ids[0]
+    gt_ids = [k for k, g in enumerate(ds.gt(scene_id, first)) if g.obj_id == obj_id]
+    if not gt_ids:
+        raise ValueError(f"{scene_path}: object {obj_id} is not in the first frame")
+    mask_path = scene_path / BOP_PATHS["mask_visib"].format(im_id=first, gt_id=gt_ids[0])
+    rgb0 = _read_image_bop(ds.rgb_path(scene_id, first))
+    first_mask = _check_mask(_read_image_bop(mask_path), rgb0, mask_path)
+
+    def rgb(i):
+        return _read_image_bop(ds.rgb_path(scene_id, im_ids[i]))[..., :3]
+
+    def depth(i):
+        p = scene_path / BOP_PATHS["depth"].format(im_id=im_ids[i])
+        if not p.is_file():
+            return None
+        scale = ds.camera(scene_id, im_ids[i]).depth_scale
+        return _read_image_bop(p).astype(np.float32) * np.float32(scale / MM_PER_M)
+
+    return TrackInput(name=f"{scene_path.parent.name}/{scene_path.name}", K=ds.camera(scene_id, first).K,
+                      frame_ids=im_ids, first_mask=first_mask, mesh_path=Path(mesh) if mesh else ds.model_path(obj_id),
+                      units="mm" if not mesh else "auto", scene_id=scene_id, obj_id=obj_id, _rgb=rgb, _depth=depth)
+
+
+def open_input(path: str | Path, units: str = "auto", obj_id: int = 1, mesh: str | None = None) -> TrackInput:
+    """A demo folder (has cam_K.txt) or a BOP scene (has scene_camera.json); FileNotFoundError otherwise."""
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: sequence folder not found")
+    if (path / BOP_PATHS["scene_camera"]).is_file():
+        return open_bop_scene(path, obj_id, mesh)
+    if (path / DEMO_PATHS["cam_K"]).is_file() or (path / "rgb").is_dir():
+        if not (path / DEMO_PATHS["cam_K"]).is_file():
+            raise FileNotFoundError(f"{path / DEMO_PATHS['cam_K']}: intrinsics missing")
+        return open_demo(path, units, mesh)
+    raise FileNotFoundError(f"{path}: neither a demo folder (rgb/, cam_K.txt) nor a BOP scene (scene_camera.json)")

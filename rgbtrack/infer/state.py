@@ -1,0 +1,184 @@
+"""Tracking-loss tests and the tracking state machine of RGBTrack (paper section 5).
+
+Each frame the tracker compares its pose with the observed object mask (``check_frame``):
+the mask must be large enough to say the object is visible, and when it is, the mask's centre must lie
+within ``theta1_px`` of the pose's projected centre, the mask area must match the rendered area up to a
+relative gap of ``theta2``, and, with depth, the pose must lie within ``max_dist_3d`` of the mask's 3D
+centre.
+
+States and what the tracker does in each:
+
+- TRACKING: the previous pose was good; refine it on the new frame (tracking step), check the result
+  and hand the check to ``after_track``.
+- LOST: the object is not visible (occluded, out of view); report the Kalman filter's prediction and
+  only check visibility each frame (``when_lost``) until the object reappears.
+- RECOVERING: the object is visible but the pose failed a test (or the object just reappeared); try a
+  recovery (re-registration around the prediction), check the recovered pose and hand the check to
+  ``after_recovery``. A recovered pose is accepted only if it passes the same tests; until then the
+  tracker reports the filter's prediction.
+
+The machine starts LOST (no pose yet); ``reset()`` after a successful registration puts it in TRACKING.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+
+class TrackState(str, Enum):
+    TRACKING = "tracking"
+    LOST = "lost"
+    RECOVERING = "recovering"
+
+
+@dataclass(frozen=True)
+class LossThresholds:
+    """Tracking-loss thresholds; a value exactly at a threshold passes.
+
+    Attributes:
+        min_mask_area: pixels; a mask smaller than this means the object is not visible.
+        theta1_px: pixels; largest distance between the mask's centre and the predicted pose's projected centre.
+        theta2: largest relative area gap |A_mask - A_render| / max(A_render, 1).
+        max_dist_3d: metres; largest distance between the pose's translation and the mask's 3D centre
+            (only tested when depth gives that distance).
+    """
+
+    min_mask_area: int = 40
+    theta1_px: float = 50.0
+    theta2: float = 0.5
+    max_dist_3d: float = 0.1
+
+    def __post_init__(self):
+        for name in ("min_mask_area", "theta1_px", "theta2", "max_dist_3d"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value}")
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """The loss tests of one pose on one frame.
+
+    Attributes:
+        mask_area: pixels in the observed mask.
+        center_px: pixels between the mask's centre and the pose's projected centre, None when either is unknown.
+        area_gap: |A_mask - A_render| / max(A_render, 1), None without a rendered area.
+        dist_3d: metres between the pose's translation and the mask's 3D centre, None without depth.
+        visible: mask_area >= min_mask_area.
+        ok: visible and every available test passed.
+        reasons: names of the failed tests, from "mask_small", "center_jump", "area_gap", "dist_3d".
+    """
+
+    mask_area: int
+    center_px: float | None
+    area_gap: float | None
+    dist_3d: float | None
+    visible: bool
+    ok: bool
+    reasons: tuple[str, ...]
+
+
+def check_frame(
+    mask_area: int,
+    mask_center: np.ndarray | None,
+    pred_center: np.ndarray | None,
+    render_area: float | None,
+    th: LossThresholds,
+    dist_3d: float | None = None,
+) -> FrameCheck:
+    """Run the loss tests on one frame.
+
+    mask_area: pixels in the observed mask. mask_center: (2,) pixel centre of the mask, or None.
+    pred_center: (2,) pixel projection of the pose's object centre, or None (e.g. behind the camera).
+    render_area: pixels covered by the mesh rendered at the pose, or None. dist_3d: metres, see
+    ``LossThresholds.max_dist_3d``, or None without depth.
+
+    An invisible object fails only "mask_small": its centre and area are noise, so the other tests
+    are not applied (their numbers are still reported).
+    """
+    mask_area = int(mask_area)
+    center_px = None
+    if mask_center is not None and pred_center is not None:
+        center_px = float(np.linalg.norm(np.asarray(mask_center, float) - np.asarray(pred_center, float)))
+    area_gap = None if render_area is None else abs(mask_area - float(render_area)) / max(float(render_area), 1.0)
+    dist_3d = None if dist_3d is None else float(dist_3d)
+
+    visible = mask_area >= th.min_mask_area
+    if not visible:
+        reasons = ("mask_small",)
+    else:
+        failed = [
+            ("center_jump", center_px is not None and center_px > th.theta1_px),
+            ("area_gap", area_gap is not None and area_gap > th.theta2),
+            ("dist_3d", dist_3d is not None and dist_3d > th.max_dist_3d),
+        ]
+        reasons = tuple(name for name, fail in failed if fail)
+    return FrameCheck(mask_area, center_px, area_gap, dist_3d, visible, visible and not reasons, reasons)
+
+
+class TrackStateMachine:
+    """TRACKING / LOST / RECOVERING transitions from frame checks; no images, only logic.
+
+    Per frame the tracker calls exactly one of ``after_track`` (state TRACKING) or ``when_lost`` (state
+    LOST or RECOVERING), then ``after_recovery`` if that returned RECOVERING and it tried a recovery.
+    ``reset()`` follows any successful registration.
+
+    Attributes:
+        state: the current TrackState.
+        history: one (state, reasons) per call, for the per-frame log.
+        frames_since_lost: frames since the state last left TRACKING, counting the frame it left; 0 while
+            tracking. Before the first registration it counts the frames without a pose.
+    """
+
+    def __init__(self):
+        self.state = TrackState.LOST
+        self.history: list[tuple[TrackState, tuple[str, ...]]] = []
+        self.frames_since_lost = 0
+        self._may_recover = False  # a recovery check is legal only right after a RECOVERING verdict
+
+    def _set(self, state: TrackState, reasons: tuple[str, ...]) -> TrackState:
+        self.state = state
+        self.history.append((state, reasons))
+        self._may_recover = state is TrackState.RECOVERING
+        if state is TrackState.TRACKING:
+            self.frames_since_lost = 0
+        return state
+
+    def reset(self) -> TrackState:
+        """A registration succeeded: TRACKING."""
+        return self._set(TrackState.TRACKING, ())
+
+    def after_track(self, check: FrameCheck) -> TrackState:
+        """Verdict on a tracking step: ok -> TRACKING, not visible -> LOST, a failed test -> RECOVERING."""
+        if self.state is not TrackState.TRACKING:
+            raise ValueError(f"after_track needs state TRACKING, state is {self.state.value}")
+        if check.ok:
+            return self._set(TrackState.TRACKING, check.reasons)
+        self.frames_since_lost = 1
+        return self._set(TrackState.RECOVERING if check.visible else TrackState.LOST, check.reasons)
+
+    def when_lost(self, check: FrameCheck) -> TrackState:
+        """A frame while LOST or RECOVERING, before any recovery: not visible -> LOST, visible -> RECOVERING.
+
+        On RECOVERING the tracker must now try a recovery and pass its check to ``after_recovery``.
+        """
+        if self.state is TrackState.TRACKING:
+            raise ValueError("when_lost needs state LOST or RECOVERING, state is tracking")
+        self.frames_since_lost += 1
+        return self._set(TrackState.RECOVERING if check.visible else TrackState.LOST, check.reasons)
+
+    def after_recovery(self, check: FrameCheck) -> TrackState:
+        """Verdict on a recovered pose: ok -> TRACKING, not visible -> LOST, a failed test -> stays RECOVERING."""
+        if not self._may_recover:
+            raise ValueError(
+                f"after_recovery needs a RECOVERING verdict from after_track or when_lost this frame, state is "
+                f"{self.state.value}"
+            )
+        if check.ok:
+            return self._set(TrackState.TRACKING, check.reasons)
+        state = self._set(TrackState.RECOVERING if check.visible else TrackState.LOST, check.reasons)
+        self._may_recover = False  # one recovery check per frame
+        return state

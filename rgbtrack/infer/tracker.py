@@ -1,0 +1,316 @@
+"""The RGBTrack tracker: register on the first frame, then refine from frame to frame without depth, and
+recover when the 2D mask tracker and the Kalman filter say the pose is lost (paper sections 4-5).
+
+Per frame (``track``): the filter predicts the pose; the 2D mask tracker finds the object's mask in the
+image (the prediction's silhouette is only where it looks first); while TRACKING the refiner updates the
+pose with zero observed xyz and the loss tests compare it with the mask (``rgbtrack.infer.state``).
+LOST (nothing seen) reports the filter's prediction; RECOVERING re-registers from ~20 hypotheses around
+the prediction and accepts the best only if it passes the same tests.
+
+Poses in and out are T_cam_obj of the user's mesh frame in metres (``ObjectModel`` recentres meshes; the
+tracker undoes it); inside, poses are of the centred mesh.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rgbtrack.data.mesh import ObjectModel
+from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.se3 import inv_T, make_T
+from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
+from rgbtrack.infer.kalman import PoseKalman
+from rgbtrack.infer.mask_tracker import MaskTracker
+from rgbtrack.infer.register import Registrar
+from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
+
+INPUT_MODES = ("zero", "last_depth")
+
+
+@dataclass
+class TrackSettings:
+    """iterations: refine iterations per tracked frame (paper 1); start: refine from the filter's
+    "prediction" or the "last" pose; input: "zero" observed xyz (RGBTrack) or "last_depth" (the paper's
+    ablation: the last pose's rendered depth stands in for the observed depth); recovery: run the mask
+    tracker, loss tests and re-registration (off = plain frame-to-frame refinement);
+    recovery_hypotheses / recovery_iterations: the re-registration around the prediction;
+    score_frames: also score each tracked pose (one more network pass per frame); max_coast_frames: after
+    this many frames on the filter alone its velocity is dropped (the pose holds still); area_depth_gain: the
+    fraction (in log depth) of the mask-area depth correction applied to each tracked pose (0 = off)."""
+
+    iterations: int = 1
+    start: str = "prediction"
+    input: str = "zero"
+    recovery: bool = True
+    recovery_hypotheses: int = 20
+    recovery_iterations: int = 1
+    score_frames: bool = False
+    max_coast_frames: int = 5
+    area_depth_gain: float = 0.5
+
+    def __post_init__(self):
+        if self.input not in INPUT_MODES:
+            raise ValueError(f"track input must be one of {list(INPUT_MODES)}, got {self.input!r}")
+        if self.start not in ("prediction", "last"):
+            raise ValueError(f"track start must be 'prediction' or 'last', got {self.start!r}")
+        if self.iterations < 1:
+            raise ValueError(f"track iterations must be >= 1, got {self.iterations}")
+
+
+@dataclass
+class FrameResult:
+    """What the tracker reports for one frame.
+
+    T_cam_obj: (4, 4) in the user's mesh frame, metres; state: after this frame; score: the scorer's
+    logit when it ran (registration, recovery, score_frames), else None; predicted: the pose is the
+    filter's prediction (no trusted measurement this frame); check: the loss tests; mask_area: pixels
+    of the 2D tracker's mask; times: seconds per stage.
+    """
+
+    T_cam_obj: np.ndarray
+    state: TrackState
+    score: float | None = None
+    predicted: bool = False
+    check: FrameCheck | None = None
+    mask_area: int = 0
+    times: dict[str, float] = field(default_factory=dict)
+
+
+class _Timer:
+    def __init__(self):
+        self.times: dict[str, float] = {}
+
+    def __call__(self, stage: str, t0: float) -> float:
+        t = time.perf_counter()
+        self.times[stage] = self.times.get(stage, 0.0) + t - t0
+        return t
+
+
+class Tracker:
+    """Tracks one object of a shared ``PoseEstimator`` (several trackers may share one; see ``track_all``).
+
+    Args:
+        estimator: networks + renderer; ``obj`` indexes its objects.
+        K: (3, 3) intrinsics; image_size: (H, W) every frame must have.
+        registrar: first-frame registration (its settings choose the search).
+        mask_tracker: the 2D tracker (needed when settings.recovery).
+        kalman: the filter; thresholds: the loss tests.
+    """
+
+    def __init__(self, estimator: PoseEstimator, obj: int, K: np.ndarray, image_size: tuple[int, int],
+                 registrar: Registrar | None = None, mask_tracker: MaskTracker | None = None,
+                 kalman: PoseKalman | None = None, thresholds: LossThresholds | None = None,
+                 settings: TrackSettings | None = None):
+        self.est = estimator
+        self.obj = obj
+        self.model: ObjectModel = estimator.objects[obj]
+        self.K = np.asarray(K, np.float64)
+        self.hw = tuple(image_size)
+        self.registrar = registrar or Registrar(estimator)
+        self.settings = settings or TrackSettings()
+        if self.settings.recovery and mask_tracker is None:
+            raise ValueError("recovery needs a 2D mask tracker")
+        self.mask_tracker = mask_tracker
+        self.kf = kalman or PoseKalman()
+        self.th = thresholds or LossThresholds()
+        self.sm = TrackStateMachine()
+        self._T_user_centred = inv_T(self.model.T_centred_user)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the object: the next frame must be registered again."""
+        self.T: np.ndarray | None = None
+        self.last_mask: np.ndarray | None = None  # the 2D tracker's mask of the last frame
+        self._coasting = 0  # frames in a row reported from the filter alone
+        self.frame = 0
+
+    @property
+    def registered(self) -> bool:
+        return self.T is not None
+
+    def _obs(self, rgb, mask=None, depth=None) -> Observation:
+        obs = Observation(rgb, self.K, mask=mask, depth=depth, source=f"frame {self.frame}")
+        if obs.hw != self.hw:
+            raise ValueError(f"frame {self.frame}: image is {obs.hw[1]}x{obs.hw[0]} but the tracker was set up "
+                             f"for {self.hw[1]}x{self.hw[0]} (intrinsics of another resolution?)")
+        return obs
+
+    def _result(self, T, state, **kw) -> FrameResult:
+        return FrameResult(T_cam_obj=T @ self.model.T_centred_user, state=state, **kw)
+
+    # ---- registration ----------------------------------------------------------------------------------
+
+    def register(self, rgb: np.ndarray, mask: np.ndarray, depth: np.ndarray | None = None) -> FrameResult:
+        """Pose from an image and the object's mask (depth: the "+ depth" initialisation)."""
+        timer, t0 = _Timer(), time.perf_counter()
+        obs = self._obs(rgb, np.asarray(mask, bool), depth)
+        reg = self.registrar(obs, self.obj)
+        t = timer("register", t0)
+        self.T = reg.T_cam_obj
+        self.kf.reset(self.T)
+        self.sm.reset()
+        if self.mask_tracker is not None:
+            self.mask_tracker.init(obs.rgb, obs.mask)
+            self.last_mask = obs.mask
+            timer("mask_tracker", t)
+        self.frame += 1
+        return self._result(self.T, self.sm.state, score=reg.score, mask_area=mask_stats(obs.mask).area,
+                            times=timer.times)
+
+    # ---- tracking --------------------------------------------------------------------------------------
+
+    def track(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> FrameResult:
+        """The pose in the next frame (register first)."""
+        return track_all([self], rgb, depth)[0]
+
+    def _begin(self, obs: Observation, timer: _Timer):
+        """Predict, run the 2D tracker; -> (start pose of the refinement or None, prediction, mask stats)."""
+        if not self.registered:
+            raise RuntimeError("track() before register(): the first frame needs a mask")
+        t = time.perf_counter()
+        T_pred = self.kf.predict()
+        t = timer("filter", t)
+        sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
+        t = timer("render", t)
+        ms = None
+        if self.settings.recovery:
+            self.last_mask = self.mask_tracker.step(obs.rgb, prior=sil_pred.image_mask(0, self.hw))
+            ms = mask_stats(self.last_mask)
+            timer("mask_tracker", t)
+        start = None
+        if self.sm.state == TrackState.TRACKING:
+            start = T_pred if self.settings.start == "prediction" else self.T
+        return start, T_pred, sil_pred.centre[0], ms
+
+    def _refine_obs(self, obs: Observation) -> Observation:
+        """The observation the refiner sees: "last_depth" puts the last pose's rendered depth in it."""
+        if self.settings.input == "zero":
+            return obs
+        ren = self.est.renderer.render_poses(self.obj, self.T[None], obs.K, self.hw[1], self.hw[0])
+        return Observation(obs.rgb, obs.K, mask=obs.mask, depth=ren.depth[0], source=obs.source)
+
+    def _check(self, obs: Observation, T: np.ndarray, ms, pred_centre: np.ndarray | None) -> FrameCheck:
+        """The loss tests of pose T against the 2D tracker's mask; theta1 measures from ``pred_centre``
+        (the filter's prediction while tracking) or, when None, from T's own projected centre (a
+        recovered pose is judged by where it is, not by a prediction that drifted while lost)."""
+        sil = self.est.silhouettes(obs, self.obj, T[None])
+        pred_centre = sil.centre[0] if pred_centre is None else pred_centre
+        dist_3d = None
+        if obs.depth is not None and ms.area:
+            d = obs.depth[self.last_mask & (obs.depth > 0.001)]
+            if len(d):
+                c = backproject(ms.centre[None], np.array([np.median(d)]), obs.K)[0]
+                dist_3d = float(np.linalg.norm(T[:3, 3] - c))
+        self._render_area = float(sil.area[0])
+        return check_frame(ms.area, ms.centre, pred_centre, self._render_area, self.th, dist_3d)
+
+    def _area_depth(self, T: np.ndarray, ms, check: FrameCheck) -> np.ndarray:
+        """Nudge z towards the depth at which the render's area equals the mask's (area ~ 1/z^2): RGB-only
+        refinement has no depth anchor, and small z errors would otherwise add up from frame to frame.
+        Only where the mask can be trusted for it: areas already close, mask clear of the image border."""
+        g = self.settings.area_depth_gain
+        H, W = self.hw
+        if (g <= 0 or ms.area <= 0 or self._render_area <= 0 or check.area_gap is None or check.area_gap > 0.25
+                or ms.box[0] <= 1 or ms.box[1] <= 1 or ms.box[2] >= W - 2 or ms.box[3] >= H - 2):
+            return T
+        mask_area = ms.area
+        T = T.copy()
+        T[:3, 3] *= (self._render_area / mask_area) ** (0.5 * g)
+        return T
+
+    def _finish(self, obs: Observation, T_ref: np.ndarray | None, T_pred: np.ndarray, pred_centre, ms,
+                timer: _Timer) -> FrameResult:
+        """Loss tests, state change, recovery; -> the frame's result."""
+        t = time.perf_counter()
+        score = None
+        if not self.settings.recovery:
+            self.kf.update(T_ref)
+            self.T = T_ref
+            if self.settings.score_frames:
+                score = float(self.est.score(obs, self.obj, T_ref[None])[0])
+            timer("networks", t)
+            self.frame += 1
+            return self._result(self.T, self.sm.state, score=score, times=timer.times)
+        if self.sm.state == TrackState.TRACKING:
+            check = self._check(obs, T_ref, ms, pred_centre)
+            state = self.sm.after_track(check)
+        else:
+            check = check_frame(ms.area, ms.centre, pred_centre, 0.0, self.th)
+            state = self.sm.when_lost(check)
+        t = timer("checks", t)
+        T_out, predicted = T_pred, True
+        if state == TrackState.TRACKING:
+            T_ref = self._area_depth(T_ref, ms, check)
+            T_out, predicted = T_ref, False
+            self.kf.update(T_ref)
+            if self.settings.score_frames:
+                score = float(self.est.score(obs, self.obj, T_ref[None])[0])
+                timer("networks", t)
+        elif state == TrackState.RECOVERING:
+            T_rec, score = self.recover(obs, T_pred, ms)
+            check = self._check(obs, T_rec, ms, None)
+            state = self.sm.after_recovery(check)
+            timer("recovery", t)
+            if state == TrackState.TRACKING:
+                T_out, predicted = T_rec, False
+                self.kf.reset(T_rec)
+        if predicted:
+            self._coasting += 1
+            if self._coasting >= self.settings.max_coast_frames:
+                # Constant velocity is a guess that gets worse every frame: stop extrapolating.
+                self.kf.reset(T_pred)
+        else:
+            self._coasting = 0
+        self.T = T_out
+        self.frame += 1
+        return self._result(T_out, state, score=score, predicted=predicted, check=check,
+                            mask_area=ms.area, times=timer.times)
+
+    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms) -> np.ndarray:
+        """~``recovery_hypotheses`` poses at the mask centre and the predicted depth: the predicted
+        rotation, the grid rotations nearest to it, and an even spread over the rest of the grid."""
+        n = self.settings.recovery_hypotheses
+        R_grid = self.registrar.R_grid
+        cos = np.einsum("nij,ij->n", R_grid, T_pred[:3, :3])  # trace(R_pred^T R_i): larger = closer
+        near = np.argsort(-cos)[: (n - 1) // 2]
+        rest = np.setdiff1d(np.arange(len(R_grid)), near)
+        spread = rest[np.linspace(0, len(rest) - 1, n - 1 - len(near)).round().astype(int)]
+        R = np.concatenate([T_pred[None, :3, :3], R_grid[near], R_grid[spread]])
+        z = float(np.clip(T_pred[2, 3], *self.registrar.settings.z_range))
+        t = backproject(ms.centre[None], np.array([z]), obs.K)[0]
+        return make_T(R, np.broadcast_to(t, (len(R), 3)))
+
+    def recover(self, obs: Observation, T_pred: np.ndarray, ms) -> tuple[np.ndarray, float]:
+        """Re-register around the prediction: refine and score the recovery hypotheses; -> (best, score)."""
+        T = self.est.refine(obs, self.obj, self.recovery_hypotheses(obs, T_pred, ms),
+                            self.settings.recovery_iterations)
+        scores = self.est.score(obs, self.obj, T)
+        i = int(np.argmax(scores))
+        return T[i], float(scores[i])
+
+
+def track_all(trackers: list[Tracker], rgb: np.ndarray, depth: np.ndarray | None = None) -> list[FrameResult]:
+    """One frame for several trackers sharing an estimator: their refinements run as one network batch."""
+    timers = [_Timer() for _ in trackers]
+    begun = []
+    for tr, timer in zip(trackers, timers, strict=True):
+        obs = tr._obs(rgb, depth=depth)
+        begun.append((obs, *tr._begin(obs, timer)))
+    jobs = [(tr._refine_obs(b[0]), tr.obj, b[1][None]) for tr, b in zip(trackers, begun, strict=True)
+            if b[1] is not None]
+    t = time.perf_counter()
+    s = trackers[0].settings
+    xyz = True if s.input == "last_depth" else None
+    refined = iter(trackers[0].est.refine_many(jobs, s.iterations, observed_xyz=xyz) if jobs else [])
+    dt = (time.perf_counter() - t) / max(1, len(jobs))
+    results = []
+    for tr, timer, (obs, start, T_pred, pred_centre, ms) in zip(trackers, timers, begun, strict=True):
+        T_ref = None
+        if start is not None:
+            T_ref = next(refined)[0]
+            timer.times["networks"] = timer.times.get("networks", 0.0) + dt
+        results.append(tr._finish(obs, T_ref, T_pred, pred_centre, ms, timer))
+    return results

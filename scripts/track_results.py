@@ -1,0 +1,120 @@
+"""Tracking results on gen_data sequences of the box: ADD-S AUC and frames to recover after the occlusion,
+for RGBTrack mode, "last depth", "no recovery", "+ depth" and RGBTrack with untrained weights, in one run.
+
+    python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [modes=rgbtrack,...] [out=FILE.json]
+        [track config overrides, e.g. track.recovery_iterations=1]
+
+data holds gen_data's sequence output (made with n sequences if missing: object_set=box, mode=sequence).
+Ground truth (annotated_poses/, and the BOP copy's visibility and masks) is read here for evaluation
+only; the tracker sees frames, K, mesh, bundle and the first-frame mask. "recover" counts the frames from
+the object's return after its full occlusion until ADD-S is back under 0.1 x diameter (None: never).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
+from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.demo_layout import DemoSequence
+from rgbtrack.eval.metrics import auc, recall
+from rgbtrack.eval.pose_error import adds
+from rgbtrack.infer.sources import open_input
+from rgbtrack.track import build_estimator, build_tracker, run_sequence
+
+RUNS = {"rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False), "no_recovery": ("no_recovery", False),
+        "depth": ("depth", False), "untrained": ("rgbtrack", True)}
+
+
+def occlusion_end(vis: np.ndarray, min_run: int = 5) -> int | None:
+    """First frame with the object visible again after a run of >= min_run invisible frames."""
+    run = 0
+    for i, v in enumerate(vis):
+        if v <= 0:
+            run += 1
+        else:
+            if run >= min_run:
+                return i
+            run = 0
+    return None
+
+
+def evaluate(seq: DemoSequence, poses: list[np.ndarray], masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
+    pts = np.asarray(obj.mesh.vertices)[:: max(1, len(obj.mesh.vertices) // 500)] + obj.offset
+    err = np.array([adds(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], pts)
+                    for T, G in zip(poses, (seq.gt_pose(i) for i in range(len(seq))), strict=True)])
+    im_ids = ds.im_ids(scene_id)
+    vis = np.array([ds.gt_info(scene_id, i)[0].visib_fract for i in im_ids])
+    end = occlusion_end(vis)
+    ok = err < 0.1 * obj.diameter
+    recover = None
+    if end is not None:
+        back = np.nonzero(ok[end:])[0]
+        recover = int(back[0]) if len(back) else None
+    out = {"adds_auc": auc(err), "recall": recall(err, 0.1 * obj.diameter), "mean_adds_mm": 1000 * float(err.mean()),
+           "occlusion_end": end, "recover_frames": recover}
+    if masks and masks[0] is not None:
+        ious = []
+        for i, m in enumerate(masks):
+            if vis[i] > 0 and m is not None:
+                gt = ds.read_frame(scene_id, im_ids[i]).masks_visib[0]
+                ious.append((m & gt).sum() / max(1, (m | gt).sum()))
+        out["mask_iou"] = float(np.mean(ious))
+    return out
+
+
+def main(argv):
+    # The script's keys; the rest are track config overrides (e.g. track.recovery_iterations=1).
+    args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
+                                        "modes": ",".join(RUNS), "out": ""})
+    data = Path(args["data"])
+    if not (data / "sequences").is_dir():
+        subprocess.run([sys.executable, "-m", "rgbtrack.gen_data", f"n={args['n']}", "mode=sequence",
+                        "object_set=box", f"out={data}", "progress=false"], check=True)
+    seq_dirs = sorted((data / "sequences").iterdir())[: int(args["n"])]
+    ds = BopDataset(data, "test")
+    results = {}
+    est_cache = {}
+    for name in args["modes"].split(","):
+        mode, untrained = RUNS[name]
+        per_seq = []
+        for sd in seq_dirs:
+            cfg = compose("track", [f"seq={sd}", f"bundle={args['bundle']}", f"out={data}/tracks/{name}/{sd.name}",
+                                    f"untrained={untrained}", "units=m", "progress=false", *overrides])
+            inp = open_input(sd, units="m")
+            if untrained not in est_cache:
+                est_cache[untrained] = build_estimator(cfg, inp)
+            est = est_cache[untrained]
+            poses, masks = [], []
+
+            def collect(i, res, tracker, poses=poses, masks=masks):
+                poses.append(res.T_cam_obj)
+                masks.append(tracker.last_mask)
+
+            summary = run_sequence(build_tracker(cfg, inp, est, mode), inp, Path(cfg.out), mode == "depth",
+                                   progress=False, on_frame=collect)
+            r = evaluate(DemoSequence(sd), poses, masks, ds, int(sd.name), est.objects[0])
+            r.update({"fps": summary["fps"], "register_s": summary["register_s"]})
+            per_seq.append(r)
+            print(name, sd.name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}),
+                  flush=True)
+        results[name] = per_seq
+    print("\nmode          ADD-S AUC  recall  mean ADD-S mm  recover frames  mask IoU  fps   register s")
+    for name, rs in results.items():
+        rec = [r["recover_frames"] for r in rs]
+        iou = [r["mask_iou"] for r in rs if "mask_iou" in r]
+        print(f"{name:13s} {np.mean([r['adds_auc'] for r in rs]):9.3f} {np.mean([r['recall'] for r in rs]):7.2f} "
+              f"{np.mean([r['mean_adds_mm'] for r in rs]):14.1f}  {str(rec):14s} "
+              f"{(f'{np.mean(iou):.2f}' if iou else '-'):>8s} {np.mean([r['fps'] for r in rs]):5.1f} "
+              f"{np.mean([r['register_s'] for r in rs]):6.2f}")
+    if args["out"]:
+        Path(args["out"]).write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

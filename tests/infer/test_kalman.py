@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rgbtrack.infer.kalman import PoseKalman
+
+
+def _pose(rotvec_or_R, t):
+    T = np.eye(4)
+    R = rotvec_or_R if isinstance(rotvec_or_R, Rotation) else Rotation.from_rotvec(rotvec_or_R)
+    T[:3, :3] = R.as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _rot_err_deg(T_a, T_b):
+    return np.degrees(Rotation.from_matrix(T_a[:3, :3] @ T_b[:3, :3].T).magnitude())
+
+
+def _constant_motion(n, v, w, R0=None, t0=(0.05, -0.02, 0.6)):
+    """Poses T_k with t = t0 + k v and R = exp(k w) R0 (camera-frame angular velocity on the left)."""
+    R0 = Rotation.from_rotvec([0.3, -0.2, 0.1]) if R0 is None else R0
+    return [_pose(Rotation.from_rotvec(k * np.asarray(w)) * R0, np.asarray(t0) + k * np.asarray(v)) for k in range(n)]
+
+
+def test_constant_velocity_predicted_one_step_ahead():
+    poses = _constant_motion(31, v=[0.003, -0.002, 0.004], w=[0.01, 0.02, -0.015])
+    kf = PoseKalman()
+    kf.reset(poses[0])
+    for T in poses[1:30]:
+        kf.predict()
+        kf.update(T)
+    T_pred = kf.predict()
+    assert np.linalg.norm(T_pred[:3, 3] - poses[30][:3, 3]) < 1e-3
+    assert _rot_err_deg(T_pred, poses[30]) < 0.5
+    v, w = kf.velocity
+    np.testing.assert_allclose(v, [0.003, -0.002, 0.004], atol=2e-4)
+    np.testing.assert_allclose(w, [0.01, 0.02, -0.015], atol=2e-3)
+
+
+def test_rotation_through_more_than_half_a_turn_does_not_wrap():
+    # 0.12 rad/frame over 60 frames is about 410 degrees, well past the rotation-vector wrap at pi.
+    w = 0.12 * np.array([0.0, 0.6, 0.8])
+    poses = _constant_motion(61, v=[0.0, 0.0, 0.0], w=w)
+    kf = PoseKalman()
+    kf.reset(poses[0])
+    errs = []
+    for T in poses[1:]:
+        T_pred = kf.predict()
+        errs.append(_rot_err_deg(T_pred, T))
+        kf.update(T)
+    assert max(errs[20:]) < 0.5
+    np.testing.assert_allclose(kf.velocity[1], w, atol=2e-3)
+
+
+def test_predict_without_updates_grows_position_std():
+    kf = PoseKalman()
+    kf.reset(_pose([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
+    stds = [kf.position_std]
+    for _ in range(10):
+        kf.predict()
+        stds.append(kf.position_std)
+    stds = np.array(stds)
+    assert np.all(np.diff(stds, axis=0) > 0)
+    # With no velocity the prediction of a reset filter stays put.
+    np.testing.assert_allclose(kf.pose[:3, 3], [0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("q_trans, q_rot, max_ratio", [(0.005, 0.03, 0.9), (0.001, 0.005, 0.75)])
+def test_noisy_measurements_are_smoothed(q_trans, q_rot, max_ratio):
+    # Default process noise allows brisk hand motion and so smooths less than a filter tuned for slow motion.
+    rng = np.random.default_rng(0)
+    sigma_t, sigma_r = 0.005, 0.05
+    poses = _constant_motion(300, v=[0.002, 0.0, -0.001], w=[0.0, 0.01, 0.0])
+    kf = PoseKalman(q_trans=q_trans, q_rot=q_rot, r_trans=sigma_t, r_rot=sigma_r)
+    kf.reset(poses[0])
+    err_t, err_r, raw_t, raw_r = [], [], [], []
+    for T in poses[1:]:
+        T_meas = _pose(
+            Rotation.from_rotvec(rng.normal(0, sigma_r, 3)) * Rotation.from_matrix(T[:3, :3]),
+            T[:3, 3] + rng.normal(0, sigma_t, 3),
+        )
+        kf.predict()
+        T_f = kf.update(T_meas)
+        err_t.append(T_f[:3, 3] - T[:3, 3])
+        err_r.append(Rotation.from_matrix(T_f[:3, :3] @ T[:3, :3].T).as_rotvec())
+        raw_t.append(T_meas[:3, 3] - T[:3, 3])
+        raw_r.append(Rotation.from_matrix(T_meas[:3, :3] @ T[:3, :3].T).as_rotvec())
+    burn = 30
+    filt_t, filt_r = np.std(err_t[burn:], axis=0), np.std(err_r[burn:], axis=0)
+    meas_t, meas_r = np.std(raw_t[burn:], axis=0), np.std(raw_r[burn:], axis=0)
+    assert np.all(filt_t < max_ratio * meas_t)
+    assert np.all(filt_r < max_ratio * meas_r)
+    # The filter's own uncertainty matches the error it makes.
+    np.testing.assert_allclose(filt_t, kf.position_std, rtol=0.25)
+
+
+def test_per_call_noise_sets_the_pull_of_a_measurement():
+    T0 = _pose([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    T_meas = _pose([0.0, 0.0, 0.1], [0.02, 0.0, 1.0])
+    moves = []
+    for r_trans, r_rot in [(0.001, 0.01), (None, None), (0.1, 1.0)]:
+        kf = PoseKalman()
+        kf.reset(T0)
+        kf.predict()
+        T_f = kf.update(T_meas, r_trans=r_trans, r_rot=r_rot)
+        moves.append((T_f[0, 3], _rot_err_deg(T_f, T0)))
+    moves = np.array(moves)
+    assert np.all(np.diff(moves, axis=0) < 0)  # noisier measurement, smaller step towards it
+
+
+def test_errors_before_reset_and_on_bad_input():
+    kf = PoseKalman()
+    assert not kf.initialized
+    with pytest.raises(RuntimeError, match="reset"):
+        kf.predict()
+    with pytest.raises(RuntimeError, match="reset"):
+        kf.update(np.eye(4))
+    with pytest.raises(RuntimeError, match="reset"):
+        _ = kf.pose
+    kf.reset(np.eye(4))
+    assert kf.initialized
+    with pytest.raises(ValueError, match="shape"):
+        kf.update(np.eye(3))
+    with pytest.raises(ValueError, match="positive"):
+        kf.update(np.eye(4), r_trans=0.0)
+    with pytest.raises(ValueError, match="q_trans"):
+        PoseKalman(q_trans=-1.0)

@@ -1,0 +1,57 @@
+"""Registration without depth (Algorithm 1 and the area search), with depth, and its errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rgbtrack.infer.estimator import Observation
+from rgbtrack.infer.register import RegisterSettings, Registrar, RegistrationError
+from tests.infer.conftest import gt_centred, rot_err_deg
+
+
+def _first(box_seq, depth=False):
+    return Observation(box_seq.rgb(0), box_seq.K, mask=box_seq.mask(0), depth=box_seq.depth(0) if depth else None)
+
+
+@pytest.mark.parametrize("method", ["area_search", "binary_search"])
+def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_object, box_symmetries, method):
+    # A coarse 42-rotation grid keeps the binary search short; the search starts far from the true depth
+    # (mid-range 1.1 m for the binary search, the mean-silhouette guess for the area search).
+    grid = Registrar(estimator).R_grid[::6]
+    reg = Registrar(estimator, RegisterSettings(method=method, z_range=(0.2, 2.0)), R_grid=grid)
+    res = reg(_first(box_seq), 0)
+    T_gt = gt_centred(box_seq, box_object, 0)
+    assert abs(res.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.05 * T_gt[2, 3]
+    assert abs(res.trials[0][0] - T_gt[2, 3]) > 0.05 * T_gt[2, 3] or method == "area_search"
+    assert np.linalg.norm(res.T_cam_obj[:2, 3] - T_gt[:2, 3]) < 0.02
+
+
+def test_trained_weights_register_better_than_untrained(estimator, untrained_estimator, box_seq, box_object,
+                                                        box_symmetries):
+    T_gt = gt_centred(box_seq, box_object, 0)
+    errs = {}
+    for name, est in (("trained", estimator), ("untrained", untrained_estimator)):
+        T = Registrar(est)(_first(box_seq), 0).T_cam_obj
+        errs[name] = (rot_err_deg(T[:3, :3], T_gt[:3, :3], box_symmetries), np.linalg.norm(T[:3, 3] - T_gt[:3, 3]))
+    assert errs["trained"][0] < 15.0, errs
+    assert errs["trained"][0] < errs["untrained"][0] and errs["trained"][1] < errs["untrained"][1], errs
+
+
+def test_depth_sampling_and_with_depth(estimator, box_seq, box_object):
+    T_gt = gt_centred(box_seq, box_object, 0)
+    grid = Registrar(estimator).R_grid[::6]
+    brute = Registrar(estimator, RegisterSettings(method="depth_sampling", samples=6), R_grid=grid)(_first(box_seq), 0)
+    assert abs(brute.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.1 * T_gt[2, 3]
+    with_depth = Registrar(estimator, R_grid=grid)(_first(box_seq, depth=True), 0)
+    assert len(with_depth.trials) == 1 and abs(with_depth.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.05 * T_gt[2, 3]
+
+
+def test_bad_masks_are_refused(estimator, box_seq):
+    rgb = box_seq.rgb(0)
+    with pytest.raises(RegistrationError, match="mask is empty"):
+        Registrar(estimator)(Observation(rgb, box_seq.K, mask=np.zeros(rgb.shape[:2], bool), source="f0"), 0)
+    with pytest.raises(ValueError, match="mask is 320x240 but the image is 640x480"):
+        Observation(rgb, box_seq.K, mask=np.ones((240, 320), bool))
+    with pytest.raises(ValueError, match="register method"):
+        RegisterSettings(method="sideways")

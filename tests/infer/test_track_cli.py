@@ -1,0 +1,88 @@
+"""``python -m rgbtrack.track`` end to end: outputs for every frame, BOP scenes as input, clear errors."""
+
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from rgbtrack.cli import SHIPPED_BUNDLE
+from rgbtrack.data.demo_layout import read_pose
+from tests.conftest import run_cli
+
+
+def _track(seq, out, *extra, check=True):
+    args = {"seq": seq, "bundle": SHIPPED_BUNDLE, "out": out, "units": "m", "progress": "false"}
+    args.update(a.split("=", 1) for a in extra)
+    return run_cli("track", *(f"{k}={v}" for k, v in args.items()), check=check)
+
+
+def test_track_writes_a_pose_for_every_frame(box_data, box_seq, tmp_path):
+    seq = box_data / "sequences" / "000000"
+    _track(seq, tmp_path / "out", "overlay=true")
+    poses = sorted((tmp_path / "out" / "ob_in_cam").glob("*.txt"))
+    assert len(poses) == len(box_seq)
+    # Frames of the full occlusion still get a pose (the filter's prediction), flagged in the log.
+    log = (tmp_path / "out" / "track_log.csv").read_text().splitlines()
+    assert len(log) == len(box_seq) + 1 and any(",lost,1," in row for row in log)
+    T = read_pose(poses[3])
+    G = box_seq.gt_pose(3)
+    assert np.linalg.norm(T[:3, 3] - G[:3, 3]) < 0.03
+    csv = (tmp_path / "out" / "results_bop.csv").read_text().splitlines()
+    assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == len(box_seq) + 1
+    assert len(list((tmp_path / "out" / "overlay").glob("*.png"))) == len(box_seq)
+
+
+def test_track_reads_a_bop_scene(box_data, tmp_path):
+    _track(box_data / "test" / "000000", tmp_path / "bop", "mode=no_recovery")
+    assert len(list((tmp_path / "bop" / "ob_in_cam").glob("*.txt"))) > 10
+
+
+@pytest.fixture
+def broken_seq(box_data, tmp_path):
+    """A copy of the sequence's first 3 frames to break."""
+    src = box_data / "sequences" / "000000"
+    dst = tmp_path / "seq"
+    shutil.copytree(src / "mesh", dst / "mesh")
+    shutil.copytree(src / "masks", dst / "masks")
+    (dst / "rgb").mkdir()
+    for i in range(3):
+        shutil.copy(src / "rgb" / f"{i:06d}.png", dst / "rgb")
+    shutil.copy(src / "cam_K.txt", dst)
+    return dst
+
+
+def _error(seq, tmp_path, *extra):
+    proc = _track(seq, tmp_path / "o", *extra, check=False)
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    return lines[-1]
+
+
+def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
+    (broken_seq / "cam_K.txt").rename(broken_seq / "K.bak")
+    assert "cam_K.txt: intrinsics missing" in _error(broken_seq, tmp_path)
+    (broken_seq / "K.bak").rename(broken_seq / "cam_K.txt")
+
+    mask = broken_seq / "masks" / "000000.png"
+    good = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(mask), cv2.resize(good, (320, 240)))
+    assert "mask is 320x240 but the frames are 640x480" in _error(broken_seq, tmp_path)
+    cv2.imwrite(str(mask), np.zeros_like(good))
+    assert "first-frame mask is empty" in _error(broken_seq, tmp_path)
+    cv2.imwrite(str(mask), good)
+
+    assert "declared units 'mm' give a 0.000114 m object" in _error(broken_seq, tmp_path, "units=mm")
+    # A plausible mesh, but 8 times the size of what the bundle was trained on.
+    big = trimesh.load(broken_seq / "mesh" / "box.obj", force="mesh")
+    big.apply_scale(8.0)
+    big.export(tmp_path / "big.ply")
+    assert "far from the objects" in _error(broken_seq, tmp_path, f"mesh={tmp_path / 'big.ply'}")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
+    assert "corrupt or truncated bundle" in _error(broken_seq, tmp_path, f"bundle={bad}")
+    assert "mode=depth needs depth" in _error(broken_seq, tmp_path, "mode=depth")
