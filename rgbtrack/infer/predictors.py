@@ -90,4 +90,4 @@ class PoseScorer(_CropNet):
         """Scores (N,) of N hypotheses (N, 4, 4); higher is better."""
         T = np.asarray(T_cam_obj, np.float64).reshape(-1, 4, 4)
         A, B, _ = self.crop_inputs(rgb, depth, K, T)
-        return self.model(A, B, group_size=len(T))[0].float().cpu().numpy()
+        return self.model(A, B, group_size=len(T), chunk=self.batch_size)[0].float().cpu().numpy()

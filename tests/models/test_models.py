@@ -58,6 +58,11 @@ def test_scorenet_output_shape_and_group_check():
     assert net(*_pair(6, 64), group_size=3).shape == (2, 3)
     with pytest.raises(ValueError, match="groups of 4"):
         net(*_pair(6, 64), group_size=4)
+    # Bounded chunks of pairs through the per-pair layers give the same logits in eval mode.
+    net.eval()
+    A, B = _pair(6, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(net(A, B, group_size=6, chunk=4), net(A, B, group_size=6))
 
 
 def test_crop_size_not_divisible_by_8_raises():
