@@ -33,6 +33,7 @@ track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and 
   start: prediction
   recovery_hypotheses: 20
   recovery_iterations: 1
+  recovery_depth_rounds: 2
   score_frames: false
   max_coast_frames: 5
   area_depth_gain: 0.5   # pull z towards the mask-area depth each tracked frame (0 = pure RGBTrack)
@@ -46,6 +47,10 @@ kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_rot: 0.03
   r_trans: 0.005
   r_rot: 0.05
+scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on the first frame
+  mode: none        # none | depth (the paper: needs depth/) | distance (RGB only: give distance=) | size (diameter=)
+  distance: null    # metres from the camera to the object centre in the first frame
+  diameter: null    # the object's true diameter, metres
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
   kind: color       # color (offline default) | sam2 | xmem (give checkpoint=PATH, sam2 also model_cfg=NAME)
 

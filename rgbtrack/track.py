@@ -1,6 +1,7 @@
 """``python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=...] [mode=...]``: track one object.
 
-Writes OUT/ob_in_cam/%06d.txt (4x4 T_cam_obj, metres, the mesh's own frame), OUT/results_bop.csv,
+Writes OUT/ob_in_cam/%06d.txt (4x4 T_cam_obj, metres, the mesh's own frame; with scale recovery, the
+mesh scaled by the factor in OUT/scale.json), OUT/results_bop.csv,
 OUT/track_log.csv (state, score and the loss tests per frame), OUT/summary.json, and on request overlay
 PNGs / an mp4. Frames without a trusted pose still get the filter's prediction (flagged in the log).
 """
@@ -153,9 +154,44 @@ def _video_writer(path: Path, shape):
     return cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (shape[1], shape[0]))
 
 
+def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple[PoseEstimator, dict | None]:
+    """Rescale the mesh by the factor found on the first frame (cfg.scale.mode), re-using the renderer."""
+    mode = cfg.scale.mode
+    if mode == "none":
+        return est, None
+    from rgbtrack.infer.estimator import Observation
+    from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size
+
+    reg = Registrar(est, RegisterSettings(**_node(cfg, "register")))
+    obs = Observation(inp.rgb(0), inp.K, mask=inp.first_mask, source=f"{inp.name} frame 0")
+    if mode == "depth":
+        depth = inp.depth(0)
+        if depth is None:
+            raise FileNotFoundError(f"{inp.name}: scale.mode=depth needs a first-frame depth image (depth/)")
+        with_depth = Observation(obs.rgb, obs.K, mask=obs.mask, depth=depth, source=obs.source)
+        s = scale_binary_search(reg, with_depth, 0).scale
+    elif mode == "distance":
+        if cfg.scale.distance is None:
+            raise ValueError("scale.mode=distance needs scale.distance=METRES")
+        s = scale_from_distance(reg, obs, 0, float(cfg.scale.distance)).scale
+    elif mode == "size":
+        if cfg.scale.diameter is None:
+            raise ValueError("scale.mode=size needs scale.diameter=METRES")
+        s = scale_from_size(est.objects[0].diameter, float(cfg.scale.diameter))
+    else:
+        raise ValueError(f"scale.mode must be none, depth, distance or size, got {mode!r}")
+    obj = load_object(inp.mesh_path, units=inp.units, scale=s)
+    est = PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=est.renderer, device=cfg.device,
+                                    untrained=bool(cfg.untrained))
+    return est, {"mode": mode, "recovered_scale": s}
+
+
 def run(cfg: DictConfig) -> dict:
     inp = open_input(cfg.seq, units=cfg.units, obj_id=int(cfg.obj_id), mesh=cfg.mesh)
-    est = build_estimator(cfg, inp)
+    est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
+    if scale is not None:
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        write_json_atomic(Path(cfg.out) / "scale.json", scale)
     tracker = build_tracker(cfg, inp, est, cfg.mode)
     return run_sequence(tracker, inp, Path(cfg.out), MODES[cfg.mode]["depth"], bool(cfg.overlay),
                         bool(cfg.video), bool(cfg.progress))

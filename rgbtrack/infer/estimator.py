@@ -114,7 +114,7 @@ class PoseEstimator:
     @classmethod
     def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
                     device: str = "cpu", batch_size: int = 64, untrained: bool = False,
-                    max_size_ratio: float = 3.0) -> PoseEstimator:
+                    max_size_ratio: float = 5.0) -> PoseEstimator:
         """Load a bundle (BundleError on a bad file) and a renderer for ``objects``.
 
         renderer: a backend name, or a Renderer to share (its meshes are replaced by ``objects``).

@@ -155,20 +155,29 @@ class Registrar:
         s = self.settings
         z = float(np.clip(np.sqrt(self.mean_area_1m(obs, obj) / mask_stats(obs.mask).area), *s.z_range))
         T, scores = self.refine_score(obs, obj, self.hypotheses(obs, z), s.first_iterations)
-        n, trials = len(T), []
         keep = np.argsort(-scores)[: s.keep]
         T, scores = self.refine_score(obs, obj, T[keep])
-        for _ in range(s.max_rounds):
+        reg = self.depth_rounds(obs, obj, T, scores, s.max_rounds)
+        reg.hypotheses += len(keep) + len(self.R_grid)
+        return reg
+
+    def depth_rounds(self, obs: Observation, obj: int, T: np.ndarray, scores: np.ndarray, rounds: int,
+                     iterations: int | None = None) -> Registration:
+        """Up to ``rounds`` times: the best-scored of hypotheses T (N, 4, 4) implies a depth by its rendered
+        area against the mask's; all slide along their viewing rays to it and are refined and scored again.
+        Stops when z moves < tol. Also re-places recovered poses (``Tracker.recover``)."""
+        s = self.settings
+        trials, n = [], 0
+        for _ in range(rounds):
             best = T[int(np.argmax(scores))]
             ratio = self.area_ratio(obs, obj, best)
             trials.append((float(best[2, 3]), ratio))
             z_new = float(np.clip(best[2, 3] * np.sqrt(ratio), *s.z_range))
             if abs(z_new - best[2, 3]) < s.tol:
                 break
-            # Slide every kept hypothesis along its viewing ray to the new depth, then refine again.
             T = T.copy()
             T[:, :3, 3] *= (z_new / T[:, 2, 3])[:, None]
-            T, scores = self.refine_score(obs, obj, T)
+            T, scores = self.refine_score(obs, obj, T, iterations)
             n += len(T)
         i = int(np.argmax(scores))
         return Registration(T[i], float(scores[i]), trials, n)

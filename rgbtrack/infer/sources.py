@@ -14,6 +14,7 @@ import numpy as np
 from rgbtrack.data.bop import BOP_PATHS, MM_PER_M, BopDataset, _read_image_bop
 from rgbtrack.data.demo_layout import DEMO_PATHS, DemoSequence
 from rgbtrack.data.io import read_image
+from rgbtrack.geometry.camera import Intrinsics
 
 
 @dataclass
@@ -47,6 +48,15 @@ class TrackInput:
         return self._depth(i)
 
 
+def _check_K(K: np.ndarray, rgb: np.ndarray, path: Path) -> np.ndarray:
+    """K (3, 3) validated against the frames' size (a cam_K.txt for another resolution fails here)."""
+    try:
+        Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=rgb.shape[1], height=rgb.shape[0])
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    return K
+
+
 def _check_mask(mask: np.ndarray, rgb: np.ndarray, path: Path) -> np.ndarray:
     if mask.shape[:2] != rgb.shape[:2]:
         raise ValueError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but the frames are "
@@ -67,8 +77,10 @@ def open_demo(seq_dir: Path, units: str, mesh: str | None = None) -> TrackInput:
     mesh_path = Path(mesh) if mesh else seq.mesh_path
     if mesh_path is None:
         raise FileNotFoundError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
-    first_mask = _check_mask(read_image(mask_path), seq.rgb(0), mask_path)
-    return TrackInput(name=seq_dir.name, K=seq.K, frame_ids=list(range(len(seq))), first_mask=first_mask,
+    rgb0 = seq.rgb(0)
+    first_mask = _check_mask(read_image(mask_path), rgb0, mask_path)
+    K = _check_K(seq.K, rgb0, seq_dir / DEMO_PATHS["cam_K"])
+    return TrackInput(name=seq_dir.name, K=K, frame_ids=list(range(len(seq))), first_mask=first_mask,
                       mesh_path=mesh_path, units=units, scene_id=0, obj_id=1, _rgb=seq.rgb, _depth=seq.depth)
 
 

@@ -36,7 +36,8 @@ class TrackSettings:
     "prediction" or the "last" pose; input: "zero" observed xyz (RGBTrack) or "last_depth" (the paper's
     ablation: the last pose's rendered depth stands in for the observed depth); recovery: run the mask
     tracker, loss tests and re-registration (off = plain frame-to-frame refinement);
-    recovery_hypotheses / recovery_iterations: the re-registration around the prediction;
+    recovery_hypotheses / recovery_iterations / recovery_depth_rounds: the re-registration around the
+    prediction (depth rounds: see ``Registrar.depth_rounds``);
     score_frames: also score each tracked pose (one more network pass per frame); max_coast_frames: after
     this many frames on the filter alone its velocity is dropped (the pose holds still); area_depth_gain: the
     fraction (in log depth) of the mask-area depth correction applied to each tracked pose (0 = off)."""
@@ -47,6 +48,7 @@ class TrackSettings:
     recovery: bool = True
     recovery_hypotheses: int = 20
     recovery_iterations: int = 1
+    recovery_depth_rounds: int = 2
     score_frames: bool = False
     max_coast_frames: int = 5
     area_depth_gain: float = 0.5
@@ -207,18 +209,21 @@ class Tracker:
         self._render_area = float(sil.area[0])
         return check_frame(ms.area, ms.centre, pred_centre, self._render_area, self.th, dist_3d)
 
+    def _clear_of_border(self, ms) -> bool:
+        """The mask's box stays off the image border (its area is then the whole visible silhouette)."""
+        H, W = self.hw
+        return ms.box is not None and ms.box[0] > 1 and ms.box[1] > 1 and ms.box[2] < W - 2 and ms.box[3] < H - 2
+
     def _area_depth(self, T: np.ndarray, ms, check: FrameCheck) -> np.ndarray:
         """Nudge z towards the depth at which the render's area equals the mask's (area ~ 1/z^2): RGB-only
         refinement has no depth anchor, and small z errors would otherwise add up from frame to frame.
         Only where the mask can be trusted for it: areas already close, mask clear of the image border."""
         g = self.settings.area_depth_gain
-        H, W = self.hw
         if (g <= 0 or ms.area <= 0 or self._render_area <= 0 or check.area_gap is None or check.area_gap > 0.25
-                or ms.box[0] <= 1 or ms.box[1] <= 1 or ms.box[2] >= W - 2 or ms.box[3] >= H - 2):
+                or not self._clear_of_border(ms)):
             return T
-        mask_area = ms.area
         T = T.copy()
-        T[:3, 3] *= (self._render_area / mask_area) ** (0.5 * g)
+        T[:3, 3] *= (self._render_area / ms.area) ** (0.5 * g)
         return T
 
     def _finish(self, obs: Observation, T_ref: np.ndarray | None, T_pred: np.ndarray, pred_centre, ms,
@@ -238,7 +243,7 @@ class Tracker:
             check = self._check(obs, T_ref, ms, pred_centre)
             state = self.sm.after_track(check)
         else:
-            check = check_frame(ms.area, ms.centre, pred_centre, 0.0, self.th)
+            check = check_frame(ms.area, ms.centre, pred_centre, None, self.th)  # only visibility matters here
             state = self.sm.when_lost(check)
         t = timer("checks", t)
         T_out, predicted = T_pred, True
@@ -284,12 +289,17 @@ class Tracker:
         return make_T(R, np.broadcast_to(t, (len(R), 3)))
 
     def recover(self, obs: Observation, T_pred: np.ndarray, ms) -> tuple[np.ndarray, float]:
-        """Re-register around the prediction: refine and score the recovery hypotheses; -> (best, score)."""
-        T = self.est.refine(obs, self.obj, self.recovery_hypotheses(obs, T_pred, ms),
-                            self.settings.recovery_iterations)
-        scores = self.est.score(obs, self.obj, T)
-        i = int(np.argmax(scores))
-        return T[i], float(scores[i])
+        """Re-register around the prediction: refine and score the recovery hypotheses, then let the mask's
+        area correct their depth as registration does (the prediction's z drifts while tracking is bad);
+        -> (best, score)."""
+        it = self.settings.recovery_iterations
+        with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
+        T, scores = self.registrar.refine_score(with_mask, self.obj, self.recovery_hypotheses(obs, T_pred, ms), it)
+        if not self._clear_of_border(ms):
+            i = int(np.argmax(scores))  # a mask cut by the border says little about depth
+            return T[i], float(scores[i])
+        reg = self.registrar.depth_rounds(with_mask, self.obj, T, scores, self.settings.recovery_depth_rounds, it)
+        return reg.T_cam_obj, reg.score
 
 
 def track_all(trackers: list[Tracker], rgb: np.ndarray, depth: np.ndarray | None = None) -> list[FrameResult]:

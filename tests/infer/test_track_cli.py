@@ -67,6 +67,10 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     (broken_seq / "cam_K.txt").rename(broken_seq / "K.bak")
     assert "cam_K.txt: intrinsics missing" in _error(broken_seq, tmp_path)
     (broken_seq / "K.bak").rename(broken_seq / "cam_K.txt")
+    good_K = (broken_seq / "cam_K.txt").read_text()
+    (broken_seq / "cam_K.txt").write_text("1000 0 960\n0 1000 540\n0 0 1\n")  # K of a 1920x1080 camera
+    assert "cam_K.txt: principal point cx=960.0 is far outside the 640x480 image" in _error(broken_seq, tmp_path)
+    (broken_seq / "cam_K.txt").write_text(good_K)
 
     mask = broken_seq / "masks" / "000000.png"
     good = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)
