@@ -24,6 +24,7 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
 from rgbtrack.eval.metrics import auc, recall
 from rgbtrack.eval.pose_error import adds
+from rgbtrack.eval.sequences import frames_to_recover, model_points, occlusion_end
 from rgbtrack.infer.sources import open_input
 from rgbtrack.track import build_estimator, build_tracker, run_sequence
 
@@ -31,31 +32,15 @@ RUNS = {"rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False), "n
         "depth": ("depth", False), "untrained": ("rgbtrack", True)}
 
 
-def occlusion_end(vis: np.ndarray, min_run: int = 5) -> int | None:
-    """First frame with the object visible again after a run of >= min_run invisible frames."""
-    run = 0
-    for i, v in enumerate(vis):
-        if v <= 0:
-            run += 1
-        else:
-            if run >= min_run:
-                return i
-            run = 0
-    return None
-
-
 def evaluate(seq: DemoSequence, poses: list[np.ndarray], masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
-    pts = np.asarray(obj.mesh.vertices)[:: max(1, len(obj.mesh.vertices) // 500)] + obj.offset
+    pts = model_points(obj)  # the same model points as python -m rgbtrack.eval
     err = np.array([adds(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], pts)
                     for T, G in zip(poses, (seq.gt_pose(i) for i in range(len(seq))), strict=True)])
     im_ids = ds.im_ids(scene_id)
     vis = np.array([ds.gt_info(scene_id, i)[0].visib_fract for i in im_ids])
     end = occlusion_end(vis)
     ok = err < 0.1 * obj.diameter
-    recover = None
-    if end is not None:
-        back = np.nonzero(ok[end:])[0]
-        recover = int(back[0]) if len(back) else None
+    recover = None if end is None else frames_to_recover(ok, end)
     out = {"adds_auc": auc(err), "recall": recall(err, 0.1 * obj.diameter), "mean_adds_mm": 1000 * float(err.mean()),
            "occlusion_end": end, "recover_frames": recover}
     if masks and masks[0] is not None:
