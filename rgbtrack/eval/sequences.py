@@ -213,7 +213,7 @@ def read_track_states(path: Path, n: int) -> list[str] | None:
 
 
 @dataclass(frozen=True)
-class ScaleResult:
+class ScaleRecord:
     """A tracker's scale recovery (scale.json): the true and recovered mesh scale factors."""
 
     true_scale: float
@@ -225,7 +225,7 @@ class ScaleResult:
         return abs(self.recovered_scale - self.true_scale) / abs(self.true_scale)
 
 
-def read_scale(path: str | os.PathLike) -> ScaleResult | None:
+def read_scale(path: str | os.PathLike) -> ScaleRecord | None:
     """The scale.json beside a tracker output (keys true_scale, recovered_scale); None without the file.
 
     Raises:
@@ -241,7 +241,7 @@ def read_scale(path: str | os.PathLike) -> ScaleResult | None:
         raise EvalError(f"{path}: expected JSON with numbers true_scale and recovered_scale ({e})") from None
     if not all(np.isfinite(v) and v > 0 for v in vals):
         raise EvalError(f"{path}: true_scale and recovered_scale must be positive, got {vals}")
-    return ScaleResult(*vals)
+    return ScaleRecord(*vals)
 
 
 @dataclass
@@ -271,7 +271,7 @@ class SequenceErrors:
     diameter: float
     visib: np.ndarray | None = None
     states: list[str] | None = None
-    scale: ScaleResult | None = None
+    scale: ScaleRecord | None = None
     pred_dir: Path | None = None
 
     @property
