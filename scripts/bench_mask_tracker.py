@@ -24,6 +24,7 @@ import numpy as np
 
 from rgbtrack.data.bop import BOP_PATHS, BopDataset, scene_dir
 from rgbtrack.data.demo_layout import DemoSequence
+from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.infer.mask_tracker import ColorMaskTracker
 
 SEEN_PX = 40
@@ -62,10 +63,6 @@ def _shifted(mask: np.ndarray, dx: int) -> np.ndarray:
     return out
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 1.0
-
 
 def run_sequence(seq: DemoSequence, gt_dir: Path, kwargs: dict, prior: str, shift: int, verbose: bool) -> dict:
     tracker = ColorMaskTracker(**kwargs)
@@ -80,13 +77,13 @@ def run_sequence(seq: DemoSequence, gt_dir: Path, kwargs: dict, prior: str, shif
         gt = _gt_mask(gt_dir, "mask_visib", i)
         n_gt, n = int(gt.sum()), int(mask.sum())
         if n_gt >= SEEN_PX:
-            ious.append(_iou(mask, gt))
+            ious.append(mask_iou(mask, gt))
             seen.append(n >= SEEN_PX)
         elif n_gt == 0:
             occluded += 1
             fp += n >= SEEN_PX
         if verbose:
-            print(f"  frame {i:3d}  gt {n_gt:6d} px  mask {n:6d} px  iou {_iou(mask, gt):.3f}")
+            print(f"  frame {i:3d}  gt {n_gt:6d} px  mask {n:6d} px  iou {mask_iou(mask, gt):.3f}")
     return {"iou": float(np.mean(ious)), "seen": float(np.mean(seen)), "visible": len(ious), "fp": fp,
             "occluded": occluded, "ms": 1000 * float(np.mean(times))}
 

@@ -21,10 +21,8 @@ import numpy as np
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.demo_layout import DemoSequence
-from rgbtrack.eval.metrics import auc, recall
-from rgbtrack.eval.pose_error import adds
-from rgbtrack.eval.sequences import frames_to_recover, model_points, occlusion_end
+from rgbtrack.eval.metrics import mask_iou
+from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.infer.sources import open_input
 from rgbtrack.track import build_estimator, build_tracker, run_sequence
 
@@ -32,24 +30,17 @@ RUNS = {"rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False), "n
         "depth": ("depth", False), "untrained": ("rgbtrack", True)}
 
 
-def evaluate(seq: DemoSequence, poses: list[np.ndarray], masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
-    pts = model_points(obj)  # the same model points as python -m rgbtrack.eval
-    err = np.array([adds(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], pts)
-                    for T, G in zip(poses, (seq.gt_pose(i) for i in range(len(seq))), strict=True)])
-    im_ids = ds.im_ids(scene_id)
-    vis = np.array([ds.gt_info(scene_id, i)[0].visib_fract for i in im_ids])
-    end = occlusion_end(vis)
-    ok = err < 0.1 * obj.diameter
-    recover = None if end is None else frames_to_recover(ok, end)
-    out = {"adds_auc": auc(err), "recall": recall(err, 0.1 * obj.diameter), "mean_adds_mm": 1000 * float(err.mean()),
-           "occlusion_end": end, "recover_frames": recover}
+def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
+    """rgbtrack.eval's numbers for one tracker output, plus the 2D tracker's mask IoU on visible frames."""
+    e = sequence_errors(gt, pred_dir, obj)
+    summ = sequence_summary(e)
+    rec = summ.get("recover_frames") or [None]
+    out = {"adds_auc": summ["adds_auc"], "recall": summ["recall"], "mean_adds_mm": 1000 * float(e.adds.mean()),
+           "recover_frames": rec[0]}
     if masks and masks[0] is not None:
-        ious = []
-        for i, m in enumerate(masks):
-            if vis[i] > 0 and m is not None:
-                gt = ds.read_frame(scene_id, im_ids[i]).masks_visib[0]
-                ious.append((m & gt).sum() / max(1, (m | gt).sum()))
-        out["mask_iou"] = float(np.mean(ious))
+        im_ids = ds.im_ids(scene_id)
+        out["mask_iou"] = float(np.mean([mask_iou(m, ds.read_frame(scene_id, im_ids[i]).masks_visib[0])
+                                         for i, m in enumerate(masks) if e.visib[i] > 0 and m is not None]))
     return out
 
 
@@ -63,6 +54,7 @@ def main(argv):
                         "object_set=box", f"out={data}", "progress=false"], check=True)
     seq_dirs = sorted((data / "sequences").iterdir())[: int(args["n"])]
     ds = BopDataset(data, "test")
+    gts = find_gt(data)
     results = {}
     est_cache = {}
     for name in args["modes"].split(","):
@@ -75,15 +67,14 @@ def main(argv):
             if untrained not in est_cache:
                 est_cache[untrained] = build_estimator(cfg, inp)
             est = est_cache[untrained]
-            poses, masks = [], []
+            masks = []
 
-            def collect(i, res, tracker, poses=poses, masks=masks):
-                poses.append(res.T_cam_obj)
+            def collect(i, res, tracker, masks=masks):
                 masks.append(tracker.last_mask)
 
             summary = run_sequence(build_tracker(cfg, inp, est, mode), inp, Path(cfg.out), mode == "depth",
                                    progress=False, on_frame=collect)
-            r = evaluate(DemoSequence(sd), poses, masks, ds, int(sd.name), est.objects[0])
+            r = evaluate(gts[sd.name], Path(cfg.out), masks, ds, int(sd.name), est.objects[0])
             r.update({"fps": summary["fps"], "register_s": summary["register_s"]})
             per_seq.append(r)
             print(name, sd.name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}),

@@ -175,17 +175,20 @@ class Tracker:
         t = time.perf_counter()
         T_pred = self.kf.predict()
         t = timer("filter", t)
-        sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
-        t = timer("render", t)
-        ms = None
+        ms, pred_centre = None, None
+        # The prediction's silhouette is the 2D tracker's search prior and theta1's reference: without
+        # recovery nothing uses it.
         if self.settings.recovery:
+            sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
+            pred_centre = sil_pred.centre[0]
+            t = timer("render", t)
             self.last_mask = self.mask_tracker.step(obs.rgb, prior=sil_pred.image_mask(0, self.hw))
             ms = mask_stats(self.last_mask)
             timer("mask_tracker", t)
         start = None
         if self.sm.state == TrackState.TRACKING:
             start = T_pred if self.settings.start == "prediction" else self.T
-        return start, T_pred, sil_pred.centre[0], ms
+        return start, T_pred, pred_centre, ms
 
     def _refine_obs(self, obs: Observation) -> Observation:
         """The observation the refiner sees: "last_depth" puts the last pose's rendered depth in it."""

@@ -14,6 +14,7 @@ import pytest
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
+from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.infer.mask_tracker import (
     ColorMaskTracker,
     MaskTrackerError,
@@ -28,11 +29,6 @@ SEEN_PX = 40  # a mask smaller than this means "not seen"
 # leaves margin for renderer differences between machines.
 MIN_MEAN_IOU = 0.65
 REFIND_FRAMES = 3  # frames after the object comes back within which it must be found again
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 1.0
 
 
 def _shifted(mask: np.ndarray, dx: int) -> np.ndarray:
@@ -67,7 +63,7 @@ def tracked(small_seq):
 
 def test_iou_on_visible_frames(tracked):
     masks, gts = tracked
-    ious = [_iou(m, g) for m, g in zip(masks, gts, strict=True) if g.sum() >= SEEN_PX]
+    ious = [mask_iou(m, g) for m, g in zip(masks, gts, strict=True) if g.sum() >= SEEN_PX]
     assert len(ious) >= 15
     assert np.mean(ious) > MIN_MEAN_IOU, f"mean IoU {np.mean(ious):.3f} over {len(ious)} visible frames"
 
@@ -86,7 +82,7 @@ def test_found_again_after_occlusion(tracked):
     returns = [i for i in range(5, len(visible)) if visible[i] and not visible[i - 5 : i].any()]
     assert returns, "the sequence should have the object come back after a full occlusion"
     for r in returns:
-        best = max(_iou(masks[i], gts[i]) for i in range(r, min(r + REFIND_FRAMES, len(masks))))
+        best = max(mask_iou(masks[i], gts[i]) for i in range(r, min(r + REFIND_FRAMES, len(masks))))
         assert best > 0.5, f"object back at frame {r + 1} not found within {REFIND_FRAMES} frames"
 
 
@@ -99,8 +95,8 @@ def test_shifted_prior_is_not_copied(small_seq):
         dx = 60 if np.nonzero(amodal[i])[1].mean() < rgbs[i].shape[1] / 2 else -60
         prior = _shifted(amodal[i], dx)
         mask = tracker.step(rgbs[i], prior)
-        assert _iou(mask, gts[i]) > 0.5, f"frame {i}: IoU with the object {_iou(mask, gts[i]):.2f}"
-        assert _iou(mask, prior) < 0.1, f"frame {i}: the mask follows the prior"
+        assert mask_iou(mask, gts[i]) > 0.5, f"frame {i}: IoU with the object {mask_iou(mask, gts[i]):.2f}"
+        assert mask_iou(mask, prior) < 0.1, f"frame {i}: the mask follows the prior"
 
 
 def test_lost_object_is_found_by_whole_image_search(small_seq):
@@ -113,7 +109,7 @@ def test_lost_object_is_found_by_whole_image_search(small_seq):
         assert not tracker.step(blank).any()
     # a frame with the object somewhere else: the first frame, mirrored
     mask = tracker.step(rgbs[0][:, ::-1].copy())
-    assert _iou(mask, mask0[:, ::-1]) > 0.5
+    assert mask_iou(mask, mask0[:, ::-1]) > 0.5
 
 
 def test_adapters_name_missing_package(tmp_path, monkeypatch):
