@@ -17,7 +17,7 @@ progress: true
 train:
   max_steps: 3000
   batch_size: 16        # crop pairs per step and process (the scorer's groups: batch_size / group_size)
-  lr: 1.0e-3
+  lr: 3.0e-4            # measured at 3000 steps: 3e-4 beat 1e-3 and 1.5e-4
   min_lr_frac: 0.05     # cosine decay to lr * min_lr_frac at max_steps
   warmup_steps: 100
   weight_decay: 0.0

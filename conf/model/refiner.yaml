@@ -8,6 +8,7 @@ depth_input: false        # true: the observed crop's xyz comes from depth (the 
 validity: false           # extra channel marking valid xyz pixels
 min_depth: 0.001
 heads: 4
+positions: 2d              # tokens' positional code: 2d (row, column) or 1d (FoundationPose's, over the token index)
 per_instance: 4           # training items rendered per object instance (cache.per_instance overrides)
 loss:
   w_trans: 1.0
@@ -16,5 +17,5 @@ hypotheses:
   group_size: 1
   trans_max: [0.02, 0.02, 0.05]
   rot_max_deg: 20.0
-  trans_scale_random: true  # scale trans_max by U(0, 1) per sample: aligned pairs teach the rotation step
+  trans_scale_p: 1.0        # share of samples whose trans_max is scaled by U(0, 1): aligned pairs teach the rotation step
 val_iterations: 3

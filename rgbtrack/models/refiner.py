@@ -71,11 +71,12 @@ class RefineNet(nn.Module):
         rot_rep: str = "axis_angle",
         heads: int = 4,
         dropout: float = 0.0,
+        positions: str = "1d",
     ):
         super().__init__()
         rot_dim = _rot_dim(rot_rep)
         self.rot_rep = rot_rep
-        self.encoder = PairEncoder(width, in_channels)
+        self.encoder = PairEncoder(width, in_channels, positions)
         self.trans_head = _head(self.encoder.dim, heads, dropout, 3)
         self.rot_head = _head(self.encoder.dim, heads, dropout, rot_dim)
 

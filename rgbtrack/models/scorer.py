@@ -16,9 +16,10 @@ class ScoreNet(nn.Module):
     running statistics).
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, heads: int = 4, dropout: float = 0.0):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, heads: int = 4, dropout: float = 0.0,
+                 positions: str = "1d"):
         super().__init__()
-        self.encoder = PairEncoder(width, in_channels)
+        self.encoder = PairEncoder(width, in_channels, positions)
         dim = self.encoder.dim
         self.token_attention = nn.TransformerEncoderLayer(
             dim, heads, dim_feedforward=dim, dropout=dropout, batch_first=True

@@ -1,8 +1,11 @@
 """FoundationPose's shared pair encoder: two crops in, a sequence of tokens out.
 
 Channel counts are FoundationPose's (64, 128, 256, 512) scaled by ``width``; width 1.0 is the published
-network. Convolutions keep their bias ahead of BatchNorm as FoundationPose's layers do, so the two networks
-hold the same tensors layer for layer.
+network. Tokens get FoundationPose's positional code over the row-major token index ("1d") or a 2D code
+of the token's row and column ("2d"): from RGB alone, depth and rotation show as how the offsets between
+the two crops vary across the crop, which needs each token's (x, y); a 1D code over the index carries the
+column only in frequencies that do not line up with the row length. Convolutions keep their bias ahead
+of BatchNorm as FoundationPose's layers do, so the two networks hold the same tensors layer for layer.
 """
 
 import math
@@ -36,6 +39,21 @@ def sinusoidal_embedding(n, dim, device=None, dtype=torch.float32):
     return pe.to(dtype)
 
 
+def sinusoidal_embedding_2d(h, w, dim, device=None, dtype=torch.float32):
+    """2D sine/cosine code of the row-major tokens of an h x w grid (MAE's): (h * w, dim), the first half
+    of the channels codes the row, the second the column, each as sin then cos over dim / 4 frequencies."""
+    if dim % 4:
+        raise ValueError(f"a 2D positional code needs a channel count divisible by 4, got {dim}")
+    freq = 1.0 / 10000.0 ** (torch.arange(dim // 4, device=device, dtype=torch.float64) / (dim // 4))
+    rows, cols = torch.meshgrid(torch.arange(h, device=device, dtype=torch.float64),
+                                torch.arange(w, device=device, dtype=torch.float64), indexing="ij")
+    parts = [f(pos.reshape(-1, 1) * freq) for pos in (rows, cols) for f in (torch.sin, torch.cos)]
+    return torch.cat(parts, 1).to(dtype)
+
+
+POSITIONS = ("1d", "2d")
+
+
 class ResBlock(nn.Module):
     """Basic residual block: conv3x3-BN-ReLU-conv3x3-BN plus identity, then ReLU. (N, c, H, W) -> same."""
 
@@ -57,13 +75,16 @@ class PairEncoder(nn.Module):
 
     A and B share the first stage (stacked on the batch axis, so BatchNorm sees both), are concatenated on
     channels, and go through a joint stage at 1/8 resolution. Tokens carry a fixed sinusoidal positional
-    code over the row-major token index, as FoundationPose's.
+    code: over the row-major token index ("1d", FoundationPose's) or over row and column ("2d").
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "1d"):
         super().__init__()
+        if positions not in POSITIONS:
+            raise ValueError(f"positions must be one of {list(POSITIONS)}, got {positions!r}")
         c1, c2, c3 = _channels(64, width), _channels(128, width), _channels(512, width)
         self.in_channels = in_channels
+        self.positions = positions
         self.dim = c3
         self.encode_single = nn.Sequential(
             _conv_bn_relu(in_channels, c1, 7, 2),
@@ -78,14 +99,19 @@ class PairEncoder(nn.Module):
             ResBlock(c3),
             ResBlock(c3),
         )
-        # Sized for a 160 crop (400 tokens) and regrown on demand; not persistent, so checkpoints stay
-        # independent of the crop sizes seen.
-        self.register_buffer("pos_embed", sinusoidal_embedding(400, self.dim), persistent=False)
+        # Made for the grid seen and remade when it changes. A plain attribute, not a buffer: checkpoints
+        # stay independent of the crop sizes seen, and DDP has nothing to broadcast.
+        self.pos_embed = torch.zeros(0, self.dim)
+        self._grid = None
 
-    def _positions(self, n, like):
-        if self.pos_embed.shape[0] < n:
-            self.pos_embed = sinusoidal_embedding(n, self.dim, like.device)
-        return self.pos_embed[:n].to(like.dtype)
+    def _positions(self, h, w, like):
+        if self._grid != (h, w) or self.pos_embed.device != like.device:
+            if self.positions == "1d":
+                self.pos_embed = sinusoidal_embedding(h * w, self.dim, like.device)
+            else:
+                self.pos_embed = sinusoidal_embedding_2d(h, w, self.dim, like.device)
+            self._grid = (h, w)
+        return self.pos_embed.to(like.dtype)
 
     def forward(self, A, B):
         """A, B: (N, C_in, S, S) -> tokens (N, (S/8)^2, dim)."""
@@ -98,4 +124,4 @@ class PairEncoder(nn.Module):
         x = self.encode_single(torch.cat([A, B], 0))
         x = self.encode_pair(torch.cat([x[:n], x[n:]], 1))
         tokens = x.flatten(2).transpose(1, 2)
-        return tokens + self._positions(tokens.shape[1], tokens)
+        return tokens + self._positions(x.shape[-2], x.shape[-1], tokens)

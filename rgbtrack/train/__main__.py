@@ -55,7 +55,8 @@ def task_from_config(cfg: DictConfig):
     hyp = HypothesisSpec(**_tuples(OmegaConf.to_container(m.hypotheses, resolve=True)))
     inputs = {"crop_size": int(cfg.size.crop_size), "crop_ratio": float(m.crop_ratio),
               "depth_input": bool(m.depth_input), "validity": bool(m.validity), "min_depth": float(m.min_depth)}
-    net = {"width": float(cfg.size.width), "in_channels": 7 if m.validity else 6, "heads": int(m.heads)}
+    net = {"width": float(cfg.size.width), "in_channels": 7 if m.validity else 6, "heads": int(m.heads),
+           "positions": str(m.positions)}
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(m.rot_normalizer_deg)),
                       trans_rep=m.trans_rep)

@@ -48,9 +48,10 @@ class HypothesisSpec:
     """How the hypotheses of one training item are drawn around the ground truth (metres, degrees).
 
     group_size 1 is a refiner item: one pose perturbed by up to trans_max and rot_max_deg; with
-    trans_scale_random the translation bound is first scaled by u ~ U(0, 1) per item, so that many pairs
+    probability trans_scale_p the translation bound is first scaled by u ~ U(0, 1), so that many pairs
     are nearly aligned: only there can a network learn the rotation step from RGB (the rotation loss stays
-    at chance when every pair is offset), and aligned pairs are what later iterations see. A scorer
+    at chance when every pair is offset), and aligned pairs are what later iterations see. The other
+    items keep the full bound, the first iteration's large offsets. A scorer
     item is a group: n_pos positives within pos_rot_max_deg (< positive_deg), n_near negatives
     between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond that; all share
     the translation noise trans_max, so rotation is what tells them apart.
@@ -59,7 +60,7 @@ class HypothesisSpec:
     group_size: int = 1
     trans_max: tuple[float, float, float] = (0.02, 0.02, 0.05)
     rot_max_deg: float = 20.0
-    trans_scale_random: bool = False
+    trans_scale_p: float = 0.0
     n_pos: int = 1
     n_near: int = 2
     pos_rot_max_deg: float = 8.0
@@ -70,7 +71,7 @@ class HypothesisSpec:
 def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: HypothesisSpec) -> np.ndarray:
     """(group_size, 4, 4) hypotheses around the ground truth T_gt (4, 4), in random order for groups."""
     if spec.group_size == 1:
-        scale = rng.uniform() if spec.trans_scale_random else 1.0
+        scale = rng.uniform() if rng.uniform() < spec.trans_scale_p else 1.0
         return perturb_poses(T_gt[None], rng, np.asarray(spec.trans_max) * scale, np.deg2rad(spec.rot_max_deg))
     n_far = spec.group_size - spec.n_pos - spec.n_near
     if n_far < 0:

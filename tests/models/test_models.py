@@ -21,6 +21,7 @@ from rgbtrack.models import (
     refine_targets,
     xyz_map,
 )
+from rgbtrack.models.trunk import sinusoidal_embedding_2d
 
 ROT_NORMALIZER = math.radians(20)
 
@@ -75,12 +76,29 @@ def test_unknown_rot_rep_raises():
         RefineNet(width=0.25, rot_rep="quaternion")
 
 
-def test_positional_code_grows_and_is_not_saved():
-    enc = PairEncoder(width=0.125).eval()
+@pytest.mark.parametrize("positions", ["1d", "2d"])
+def test_positional_code_follows_the_grid_and_is_not_saved(positions):
+    enc = PairEncoder(width=0.125, positions=positions).eval()
     with torch.no_grad():
-        tokens = enc(*_pair(1, 256))  # 1024 tokens, more than the 400 built in
+        assert enc(*_pair(1, 64)).shape == (1, 64, enc.dim)
+        tokens = enc(*_pair(1, 256))  # 1024 tokens, more than a 160 crop's 400
     assert tokens.shape == (1, 1024, enc.dim) and torch.isfinite(tokens).all()
+    assert enc.pos_embed.shape == (1024, enc.dim)
     assert "pos_embed" not in enc.state_dict()
+
+
+def test_2d_positional_code_separates_rows_and_columns():
+    pe = sinusoidal_embedding_2d(4, 6, 16).reshape(4, 6, 16)
+    # The first half of the channels depends on the row only, the second half on the column only.
+    torch.testing.assert_close(pe[:, :1, :8].expand(4, 6, 8), pe[..., :8])
+    torch.testing.assert_close(pe[:1, :, 8:].expand(4, 6, 8), pe[..., 8:])
+    assert len(torch.unique(pe.reshape(24, 16), dim=0)) == 24
+    # Lowest frequency: sin(0) = 0, cos(0) = 1 at the origin.
+    assert pe[0, 0, 0] == 0 and pe[0, 0, 4] == 1
+    with pytest.raises(ValueError, match="divisible by 4"):
+        sinusoidal_embedding_2d(2, 2, 6)
+    with pytest.raises(ValueError, match="positions"):
+        PairEncoder(width=0.125, positions="3d")
 
 
 @pytest.mark.parametrize("trans_rep", ["radius", "image"])
