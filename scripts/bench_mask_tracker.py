@@ -21,6 +21,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from rgbtrack.data.bop import BOP_PATHS, BopDataset, scene_dir
 from rgbtrack.data.demo_layout import DemoSequence
@@ -54,15 +55,6 @@ def _gt_mask(sdir: Path, key: str, im_id: int) -> np.ndarray:
     return cv2.imread(str(sdir / BOP_PATHS[key].format(im_id=im_id, gt_id=0)), cv2.IMREAD_GRAYSCALE) > 0
 
 
-def _shifted(mask: np.ndarray, dx: int) -> np.ndarray:
-    out = np.zeros_like(mask)
-    if dx >= 0:
-        out[:, dx:] = mask[:, : mask.shape[1] - dx]
-    else:
-        out[:, :dx] = mask[:, -dx:]
-    return out
-
-
 
 def run_sequence(seq: DemoSequence, gt_dir: Path, kwargs: dict, prior: str, shift: int, verbose: bool) -> dict:
     tracker = ColorMaskTracker(**kwargs)
@@ -70,7 +62,8 @@ def run_sequence(seq: DemoSequence, gt_dir: Path, kwargs: dict, prior: str, shif
     ious, seen, fp, occluded, times = [], [], 0, 0, []
     for i in range(1, len(seq)):
         rgb = seq.rgb(i)
-        p = _shifted(_gt_mask(gt_dir, "mask", i), shift) if prior == "amodal" else None
+        p = ndimage.shift(_gt_mask(gt_dir, "mask", i), (0, shift), order=0, cval=False) if prior == "amodal" \
+            else None
         t0 = time.perf_counter()
         mask = tracker.step(rgb, p)
         times.append(time.perf_counter() - t0)

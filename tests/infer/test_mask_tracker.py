@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
@@ -29,15 +30,6 @@ SEEN_PX = 40  # a mask smaller than this means "not seen"
 # leaves margin for renderer differences between machines.
 MIN_MEAN_IOU = 0.65
 REFIND_FRAMES = 3  # frames after the object comes back within which it must be found again
-
-
-def _shifted(mask: np.ndarray, dx: int) -> np.ndarray:
-    out = np.zeros_like(mask)
-    if dx >= 0:
-        out[:, dx:] = mask[:, : mask.shape[1] - dx]
-    else:
-        out[:, :dx] = mask[:, -dx:]
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +85,7 @@ def test_shifted_prior_is_not_copied(small_seq):
     tracker.init(rgbs[0], mask0)
     for i in range(1, 6):  # the smooth start: the object is whole in view
         dx = 60 if np.nonzero(amodal[i])[1].mean() < rgbs[i].shape[1] / 2 else -60
-        prior = _shifted(amodal[i], dx)
+        prior = ndimage.shift(amodal[i], (0, dx), order=0, cval=False)
         mask = tracker.step(rgbs[i], prior)
         assert mask_iou(mask, gts[i]) > 0.5, f"frame {i}: IoU with the object {mask_iou(mask, gts[i]):.2f}"
         assert mask_iou(mask, prior) < 0.1, f"frame {i}: the mask follows the prior"
