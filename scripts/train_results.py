@@ -2,6 +2,7 @@
 
 Refiner: mean ADD-S (and rotation / translation errors) of perturbed ground-truth poses (the training
 perturbation's full range, fixed seed) after 0..k refine iterations.
+The trained refiner's results are also given in quartiles of the true distance.
 Scorer groups: how often the top of a group of hypotheses drawn as in training is the positive.
 Scorer on the grid: for each held-out instance, the 252 grid rotations at a translation guess (the visible mask's box
 centre back-projected at the true depth, which registration's depth search stands in for) are refined, then
@@ -66,6 +67,25 @@ def scorer_table(refiner, scorers: dict, frames, iterations: int, ok_deg: float 
             for name, v in picks.items()} | {"seconds_per_case": round(sec, 2)}
 
 
+def by_distance(poses: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
+    """The trained refiner's results in bins of the true distance (quantiles): poses (k+1, N, 4, 4) from
+    RefinerTask.refine_poses. The depth error is also given relative to the distance."""
+    z = np.array([f.T_gt[2, 3] for f in frames])
+    adds = np.array([[pose_errors(T, f)[0] for T, f in zip(P, frames, strict=True)] for P in poses])
+    dz = poses[-1, :, 2, 3] - z
+    edges = np.quantile(z, np.linspace(0, 1, n_bins + 1))
+    bins = np.searchsorted(edges[1:-1], z, side="right")
+    rows = []
+    for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        k = bins == b
+        rows.append({"z_m": [round(float(lo), 3), round(float(hi), 3)], "cases": int(k.sum()),
+                     "adds_mm_start": float(adds[0, k].mean()), "adds_mm_end": float(adds[-1, k].mean()),
+                     "adds_ratio": float(adds[-1, k].mean() / adds[0, k].mean()),
+                     "abs_dz_mm": float(np.abs(dz[k]).mean() * 1000), "signed_dz_mm": float(dz[k].mean() * 1000),
+                     "abs_dz_percent_of_z": float(np.mean(np.abs(dz[k]) / z[k]) * 100)})
+    return rows
+
+
 def main(argv: list[str]) -> None:
     args = _args(argv)
     entries = load_bundle(args["bundle"], require=("refiner", "scorer"))
@@ -91,9 +111,10 @@ def main(argv: list[str]) -> None:
     ref_task.val_iterations = int(args["iterations"])
     sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
     frames = load_val_frames(ds, inst, objects, int(args["n_refine"]))
+    poses = {k: ref_task.refine_poses(m, frames, objects, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
     result = {"bundle": args["bundle"], "val_scenes": len(val_scenes), "cases": len(frames),
-              "refiner": {k: ref_task.validate(m, frames, objects, renderer, seed, "cpu")
-                          for k, m in nets["refiner"].items()},
+              "refiner": {k: ref_task.summary(P, frames) for k, P in poses.items()},
+              "refiner_by_distance": by_distance(poses["trained"], frames),
               "scorer_groups": {k: sco_task.validate(m, frames, objects, renderer, seed, "cpu")
                                 for k, m in nets["scorer"].items()}}
     frames = load_val_frames(ds, inst, objects, int(args["n_score"])) if int(args["n_score"]) > 0 else []
@@ -107,6 +128,11 @@ def main(argv: list[str]) -> None:
     print(f"refiner ADD-S after {args['iterations']} iterations: {r['trained']['adds_ratio']:.1%} of the start "
           f"(untrained {r['untrained']['adds_ratio']:.1%}); scorer picks the positive of a group: "
           f"{g['trained']['top1_within_deg']:.0%} (untrained {g['untrained']['top1_within_deg']:.0%})")
+    for b in result["refiner_by_distance"]:
+        print(f"  true depth {b['z_m'][0]:.2f}-{b['z_m'][1]:.2f} m ({b['cases']} cases): "
+              f"ADD-S {b['adds_mm_start']:.1f} -> {b['adds_mm_end']:.1f} mm ({b['adds_ratio']:.1%}), "
+              f"depth error {b['abs_dz_mm']:.1f} mm "
+              f"({b['abs_dz_percent_of_z']:.1f} % of the distance, mean signed {b['signed_dz_mm']:+.1f} mm)")
     if frames:
         s = result["scorer_grid"]
         print(f"scorer top pick among the refined grid within 15 deg: {s['trained']['within_15deg']:.0%} "

@@ -13,6 +13,7 @@ per_instance: 4           # training items rendered per object instance (cache.p
 loss:
   w_trans: 1.0
   w_rot: 1.0
+  norm: l2                # l2 (squared, the issue's) or l1
 hypotheses:
   group_size: 1
   trans_max: [0.02, 0.02, 0.05]

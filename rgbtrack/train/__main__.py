@@ -52,16 +52,20 @@ def _tuples(d: dict) -> dict:
 def task_from_config(cfg: DictConfig):
     """The task (refiner or scorer), its network arguments and the cache spec minus scene ids."""
     m = cfg.model
-    hyp = HypothesisSpec(**_tuples(OmegaConf.to_container(m.hypotheses, resolve=True)))
+    hyp = OmegaConf.to_container(m.hypotheses, resolve=True)
+    if "trans_scale_random" in hyp:  # the configs of bundles trained before trans_scale_p
+        hyp["trans_scale_p"] = 1.0 if hyp.pop("trans_scale_random") else 0.0
+    hyp = HypothesisSpec(**_tuples(hyp))
     inputs = {"crop_size": int(cfg.size.crop_size), "crop_ratio": float(m.crop_ratio),
               "depth_input": bool(m.depth_input), "validity": bool(m.validity), "min_depth": float(m.min_depth)}
     net = {"width": float(cfg.size.width), "in_channels": 7 if m.validity else 6, "heads": int(m.heads),
-           "positions": str(m.positions)}
+           "positions": str(m.get("positions", "1d"))}
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(m.rot_normalizer_deg)),
                       trans_rep=m.trans_rep)
         net["rot_rep"] = m.rot_rep
-        task = RefinerTask(inputs, float(m.loss.w_trans), float(m.loss.w_rot), hyp, int(m.val_iterations))
+        task = RefinerTask(inputs, float(m.loss.w_trans), float(m.loss.w_rot), hyp, int(m.val_iterations),
+                           str(m.loss.get("norm", "l2")))
     elif m.kind == "scorer":
         task = ScorerTask(inputs, float(m.margin), hyp)
     else:

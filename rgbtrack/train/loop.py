@@ -54,7 +54,7 @@ class LoopSettings:
 
 @dataclass(frozen=True)
 class Hardware:
-    """cfg.trainer: device, precision (bf16 | fp16 | fp32) and distribution."""
+    """cfg.trainer: device, precision (auto | bf16 | fp16 | fp32) and distribution."""
 
     device: str = "cpu"
     precision: str = "fp32"
@@ -243,8 +243,9 @@ class Trainer:
             crop = self.task.inputs["crop_size"]
             gs = self.cache["rgb_A"].shape[1] if self.task.kind == "scorer" else None
             self.provenance["model"] = describe(self.model, crop, self.net_args["in_channels"], gs)
-            log.info("%s%s; %d cache items; %d processes", self.provenance["model"],
-                     f"; resumed at step {self.step}" if resumed else "", len(self.cache["rgb_A"]), self.world)
+            log.info("%s%s; %d cache items; %d processes; %s on %s", self.provenance["model"],
+                     f"; resumed at step {self.step}" if resumed else "", len(self.cache["rgb_A"]), self.world,
+                     self.hw.precision, self.device)
         bar = tqdm(total=self.loop.max_steps, initial=self.step, desc=f"train {self.task.kind}", unit="step",
                    disable=not (lead and self.progress))
         t0, s0 = time.perf_counter(), self.step
@@ -309,6 +310,21 @@ def _plain(x):
     return str(x)
 
 
+def resolve_precision(precision: str, device: str) -> str:
+    """``auto``: bf16 on CUDA GPUs that support it (else fp16), bf16 on AVX-512 CPUs, fp32 on other CPUs.
+
+    On an AVX2-only CPU bf16 autocast is emulated and a RefineNet step was 16x slower than fp32 (13.1 s
+    against 0.82 s), while on an AVX-512 CPU it was about 1.8x faster.
+    """
+    if precision not in ("auto", "bf16", "fp16", "fp32"):
+        raise TrainError(f"trainer.precision must be auto, bf16, fp16 or fp32, got {precision!r}")
+    if precision != "auto":
+        return precision
+    if device.startswith("cuda"):
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if torch.backends.cpu.get_cpu_capability().startswith("AVX512") else "fp32"
+
+
 def init_distributed(hw: Hardware) -> Hardware:
     """Join the torchrun process group (gloo on the CPU, NCCL on CUDA) and pick this process's device."""
     device = hw.device
@@ -331,4 +347,5 @@ def init_distributed(hw: Hardware) -> Hardware:
         threads = max(1, (os.cpu_count() or 1) // world)
     if threads:
         torch.set_num_threads(threads)
-    return Hardware(device=device, precision=hw.precision, distributed=hw.distributed, threads=threads)
+    return Hardware(device=device, precision=resolve_precision(hw.precision, device), distributed=hw.distributed,
+                    threads=threads)

@@ -7,15 +7,19 @@ import torch
 
 def refiner_loss(
     trans_pred: torch.Tensor, trans_target: torch.Tensor, rot_pred: torch.Tensor, rot_target: torch.Tensor,
-    w_trans: float, w_rot: float, rot_scale: float = 1.0,
+    w_trans: float, w_rot: float, rot_scale: float = 1.0, norm: str = "l2",
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Weighted L2 on the translation and rotation residuals.
+    """Weighted L2 (squared) or L1 on the translation and rotation residuals.
 
-    trans_*: (N, 3) in mesh radii; rot_*: (N, 3) axis-angle radians (divided by ``rot_scale``, the
-    rot_normalizer, so both terms are O(1)) or (N, 3, 3) matrices -> (loss, {"trans": .., "rot": ..}).
+    trans_*: (N, 3) in the refiner's translation units; rot_*: (N, 3) axis-angle radians (divided by
+    ``rot_scale``, the rot_normalizer, so both terms are O(1)) or (N, 3, 3) matrices
+    -> (loss, {"trans": .., "rot": ..}).
     """
-    lt = ((trans_pred - trans_target) ** 2).flatten(1).sum(1).mean()
-    lr = (((rot_pred - rot_target) / rot_scale) ** 2).flatten(1).sum(1).mean()
+    if norm not in ("l2", "l1"):
+        raise ValueError(f"loss norm must be 'l2' or 'l1', got {norm!r}")
+    err = torch.square if norm == "l2" else torch.abs
+    lt = err(trans_pred - trans_target).flatten(1).sum(1).mean()
+    lr = err((rot_pred - rot_target) / rot_scale).flatten(1).sum(1).mean()
     return w_trans * lt + w_rot * lr, {"trans": lt.detach(), "rot": lr.detach()}
 
 

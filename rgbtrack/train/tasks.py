@@ -95,14 +95,14 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: dict[int
 
 
 class RefinerTask:
-    """L2 on the pose update; validation refines perturbed poses 1..k times and reports ADD-S and errors."""
+    """L2 (or L1) on the pose update; validation refines perturbed poses 1..k times and reports ADD-S and errors."""
 
     kind = "refiner"
 
     def __init__(self, inputs: dict, w_trans: float, w_rot: float, hypotheses: HypothesisSpec,
-                 val_iterations: int):
+                 val_iterations: int, norm: str = "l2"):
         self.inputs = inputs
-        self.w_trans, self.w_rot = w_trans, w_rot
+        self.w_trans, self.w_rot, self.norm = w_trans, w_rot, norm
         self.hypotheses = hypotheses
         self.val_iterations = val_iterations
 
@@ -112,7 +112,8 @@ class RefinerTask:
         t_target, r_target = refine_targets(batch.T_hyp, batch.T_gt, batch.radius, rot_rep, self.inputs["trans_rep"])
         r_pred = decoded_rotation(out, rot_rep, rot_norm)
         scale = rot_norm if rot_rep == "axis_angle" else 1.0
-        return refiner_loss(out.trans.float(), t_target, r_pred.float(), r_target, self.w_trans, self.w_rot, scale)
+        return refiner_loss(out.trans.float(), t_target, r_pred.float(), r_target, self.w_trans, self.w_rot, scale,
+                            self.norm)
 
     def start_poses(self, frames: list[ValFrame], seed: int) -> list[np.ndarray]:
         """The fixed perturbed start pose of each validation frame (same at every validation), drawn from the
@@ -121,23 +122,31 @@ class RefinerTask:
         h = self.hypotheses
         return [perturb_poses(f.T_gt[None], rng, h.trans_max, np.deg2rad(h.rot_max_deg))[0] for f in frames]
 
-    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
-        """Mean ADD-S (mm), rotation (deg) and translation (mm) errors after 0..k refine iterations."""
+    def refine_poses(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> np.ndarray:
+        """The fixed perturbed start poses, then the poses after each of k refine iterations -> (k+1, N, 4, 4)."""
         T0 = self.start_poses(frames, seed)
-        errs = np.zeros((self.val_iterations + 1, len(frames), 3))
+        poses = np.zeros((self.val_iterations + 1, len(frames), 4, 4))
         for j, (f, T) in enumerate(zip(frames, T0, strict=True)):
-            obj = objects[f.obj_id]
-            ref = PoseRefiner(model, renderer, f.obj_id - 1, obj.radius, self.inputs, device)
+            ref = PoseRefiner(model, renderer, f.obj_id - 1, objects[f.obj_id].radius, self.inputs, device)
             for it in range(self.val_iterations + 1):
                 if it:
                     T = ref.refine(f.rgb, f.K, T[None], 1, depth=f.depth)[0]
-                errs[it, j] = pose_errors(T, f)
+                poses[it, j] = T
+        return poses
+
+    def summary(self, poses: np.ndarray, frames: list[ValFrame]) -> dict[str, float]:
+        """Mean ADD-S (mm), rotation (deg) and translation (mm) errors of refine_poses' (k+1, N, 4, 4) output
+        per iteration, and adds_ratio, the ADD-S after k iterations over the start's."""
+        errs = np.array([[pose_errors(T, f) for T, f in zip(P, frames, strict=True)] for P in poses])
         out = {}
-        for it in range(self.val_iterations + 1):
-            m = errs[it].mean(0)
+        for it, m in enumerate(errs.mean(1)):
             out.update({f"adds_mm/iter{it}": m[0], f"rot_deg/iter{it}": m[1], f"trans_mm/iter{it}": m[2]})
-        out["adds_ratio"] = out[f"adds_mm/iter{self.val_iterations}"] / max(out["adds_mm/iter0"], 1e-9)
+        out["adds_ratio"] = out[f"adds_mm/iter{len(poses) - 1}"] / max(out["adds_mm/iter0"], 1e-9)
         return out
+
+    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
+        """summary() of refine_poses(): mean errors after 0..k refine iterations."""
+        return self.summary(self.refine_poses(model, frames, objects, renderer, seed, device), frames)
 
     def overlays(self, model, frames: list[ValFrame], objects, renderer, seed: int, device,
                  n: int = 4) -> np.ndarray:

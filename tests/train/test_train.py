@@ -15,7 +15,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rgbtrack.models.bundle import load_bundle
 from rgbtrack.train.__main__ import task_from_config
-from rgbtrack.train.loop import Hardware, LoopSettings, Trainer
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
 from rgbtrack.train.samples import load_cache
 from rgbtrack.train.tasks import make_batch
 from tests.conftest import REPO, compose_config, run_cli
@@ -81,8 +81,11 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
                            "n_refine=8", "n_score=0", f"out={tmp_path / 'res.json'}"], capture_output=True,
                           text=True, timeout=300, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    ref = json.loads((tmp_path / "res.json").read_text())["refiner"]
+    res = json.loads((tmp_path / "res.json").read_text())
+    ref = res["refiner"]
     assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], ref
+    bins = res["refiner_by_distance"]
+    assert sum(b["cases"] for b in bins) == res["cases"] == 8
 
 
 def _trainer(tiny_data, run_dir, steps, with_depth=False):
@@ -187,3 +190,26 @@ def test_gpu_trainer_without_gpu_is_one_line_error(tiny_data, tmp_path):
     assert bad.returncode != 0 and "no GPU" in bad.stderr and "Traceback" not in bad.stderr
     bad = run_cli("train", "trainer=ddp", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)
     assert bad.returncode != 0 and "torchrun" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("capability, expected", [("AVX512", "bf16"), ("AVX2", "fp32"), ("DEFAULT", "fp32")])
+def test_auto_precision_uses_bf16_only_on_avx512_cpus(monkeypatch, capability, expected):
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    assert resolve_precision("auto", "cpu") == expected
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    with pytest.raises(TrainError, match="precision"):
+        resolve_precision("half", "cpu")
+
+
+def test_the_shipped_bundles_training_config_still_builds_its_tasks():
+    # train_results.py and resumed runs rebuild tasks from a bundle's saved config, written by older code
+    from omegaconf import OmegaConf
+
+    from rgbtrack.cli import SHIPPED_BUNDLE
+
+    entries = load_bundle(SHIPPED_BUNDLE, require=("refiner", "scorer"))
+    task, net, hyp = task_from_config(OmegaConf.create(entries["refiner"].provenance["config"]))
+    assert task.kind == "refiner" and task.norm == "l2" and hyp.trans_scale_p == 1.0
+    assert net == {"positions": "1d", **entries["refiner"].net}  # the constructors' default
+    task, net, _ = task_from_config(OmegaConf.create(entries["scorer"].provenance["config"]))
+    assert task.kind == "scorer" and net == {"positions": "1d", **entries["scorer"].net}
