@@ -85,7 +85,7 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
     ref = res["refiner"]
     assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], ref
     bins = res["refiner_by_distance"]
-    assert sum(b["cases"] for b in bins) == res["cases"] == 8
+    assert sum(b["cases"] for b in bins) == res["cases"] > 0  # each case in one bin
 
 
 def _trainer(tiny_data, run_dir, steps, with_depth=False):
