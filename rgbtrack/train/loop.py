@@ -313,8 +313,8 @@ def _plain(x):
 def resolve_precision(precision: str, device: str) -> str:
     """``auto``: bf16 on CUDA GPUs that support it (else fp16), bf16 on AVX-512 CPUs, fp32 on other CPUs.
 
-    On an AVX2-only CPU bf16 autocast is emulated and a RefineNet step was 16x slower than fp32 (13.1 s
-    against 0.82 s), while on an AVX-512 CPU it was about 1.8x faster.
+    On an AVX2-only CPU bf16 autocast is emulated: scripts/bench_train.py timed a RefineNet step at 8.1 s
+    against 0.87 s in fp32, while on an AVX-512 CPU bf16 was about 1.8x faster than fp32.
     """
     if precision not in ("auto", "bf16", "fp16", "fp32"):
         raise TrainError(f"trainer.precision must be auto, bf16, fp16 or fp32, got {precision!r}")
