@@ -33,7 +33,7 @@ from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.render import make_renderer
 from rgbtrack.train.__main__ import task_from_config
 from rgbtrack.train.samples import list_instances, load_dataset_objects, split_scenes
-from rgbtrack.train.tasks import load_val_frames, pose_errors
+from rgbtrack.train.tasks import load_val_frames, pose_error_table, pose_errors
 
 
 def _args(argv: list[str]) -> dict:
@@ -67,11 +67,12 @@ def scorer_table(refiner, scorers: dict, frames, iterations: int, ok_deg: float 
             for name, v in picks.items()} | {"seconds_per_case": round(sec, 2)}
 
 
-def by_distance(poses: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
+def by_distance(poses: np.ndarray, errs: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
     """The trained refiner's results in bins of the true distance (quantiles): poses (k+1, N, 4, 4) from
-    RefinerTask.refine_poses. The depth error is also given relative to the distance."""
+    RefinerTask.refine_poses, errs (k+1, N, 3) their pose_error_table. The depth error is also given
+    relative to the distance."""
     z = np.array([f.T_gt[2, 3] for f in frames])
-    adds = np.array([[pose_errors(T, f)[0] for T, f in zip(P, frames, strict=True)] for P in poses])
+    adds = errs[..., 0]
     dz = poses[-1, :, 2, 3] - z
     edges = np.quantile(z, np.linspace(0, 1, n_bins + 1))
     bins = np.searchsorted(edges[1:-1], z, side="right")
@@ -112,9 +113,10 @@ def main(argv: list[str]) -> None:
     sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
     frames = load_val_frames(ds, inst, objects, int(args["n_refine"]))
     poses = {k: ref_task.refine_poses(m, frames, objects, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
+    errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
     result = {"bundle": args["bundle"], "val_scenes": len(val_scenes), "cases": len(frames),
-              "refiner": {k: ref_task.summary(P, frames) for k, P in poses.items()},
-              "refiner_by_distance": by_distance(poses["trained"], frames),
+              "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
+              "refiner_by_distance": by_distance(poses["trained"], errs["trained"], frames),
               "scorer_groups": {k: sco_task.validate(m, frames, objects, renderer, seed, "cpu")
                                 for k, m in nets["scorer"].items()}}
     frames = load_val_frames(ds, inst, objects, int(args["n_score"])) if int(args["n_score"]) > 0 else []

@@ -134,19 +134,20 @@ class RefinerTask:
                 poses[it, j] = T
         return poses
 
-    def summary(self, poses: np.ndarray, frames: list[ValFrame]) -> dict[str, float]:
-        """Mean ADD-S (mm), rotation (deg) and translation (mm) errors of refine_poses' (k+1, N, 4, 4) output
-        per iteration, and adds_ratio, the ADD-S after k iterations over the start's."""
-        errs = np.array([[pose_errors(T, f) for T, f in zip(P, frames, strict=True)] for P in poses])
+    @staticmethod
+    def summary(errs: np.ndarray) -> dict[str, float]:
+        """Mean ADD-S (mm), rotation (deg) and translation (mm) errors per iteration of pose_error_table's
+        (k+1, N, 3), and adds_ratio, the ADD-S after k iterations over the start's."""
         out = {}
         for it, m in enumerate(errs.mean(1)):
             out.update({f"adds_mm/iter{it}": m[0], f"rot_deg/iter{it}": m[1], f"trans_mm/iter{it}": m[2]})
-        out["adds_ratio"] = out[f"adds_mm/iter{len(poses) - 1}"] / max(out["adds_mm/iter0"], 1e-9)
+        out["adds_ratio"] = out[f"adds_mm/iter{len(errs) - 1}"] / max(out["adds_mm/iter0"], 1e-9)
         return out
 
     def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
-        """summary() of refine_poses(): mean errors after 0..k refine iterations."""
-        return self.summary(self.refine_poses(model, frames, objects, renderer, seed, device), frames)
+        """Mean errors after 0..k refine iterations (summary of refine_poses)."""
+        return self.summary(pose_error_table(self.refine_poses(model, frames, objects, renderer, seed, device),
+                                             frames))
 
     def overlays(self, model, frames: list[ValFrame], objects, renderer, seed: int, device,
                  n: int = 4) -> np.ndarray:
@@ -179,6 +180,11 @@ def pose_errors(T: np.ndarray, f: ValFrame) -> tuple[float, float, float]:
     a = adds(T[:3, :3], T[:3, 3], f.T_gt[:3, :3], f.T_gt[:3, 3], f.points) * 1000.0
     r = np.rad2deg(symmetric_rotation_error(T[None, :3, :3], f.T_gt[:3, :3], f.symmetries)[0])
     return a, r, float(np.linalg.norm(T[:3, 3] - f.T_gt[:3, 3]) * 1000.0)
+
+
+def pose_error_table(poses: np.ndarray, frames: list[ValFrame]) -> np.ndarray:
+    """pose_errors of poses (K, N, 4, 4), row n against frames[n] -> (K, N, 3)."""
+    return np.array([[pose_errors(T, f) for T, f in zip(P, frames, strict=True)] for P in poses])
 
 
 class ScorerTask:
