@@ -27,6 +27,7 @@ from rgbtrack.data.mesh import MeshError
 from rgbtrack.models.bundle import BundleError
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
+from rgbtrack.train.losses import LOSS_NORMS
 from rgbtrack.train.samples import (
     CACHE_DIR,
     CacheSpec,
@@ -64,8 +65,10 @@ def task_from_config(cfg: DictConfig):
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(m.rot_normalizer_deg)),
                       trans_rep=m.trans_rep)
         net["rot_rep"] = m.rot_rep
-        task = RefinerTask(inputs, float(m.loss.w_trans), float(m.loss.w_rot), hyp, int(m.val_iterations),
-                           str(m.loss.get("norm", "l2")))
+        norm = str(m.loss.get("norm", "l2"))
+        if norm not in LOSS_NORMS:
+            raise TrainError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
+        task = RefinerTask(inputs, float(m.loss.w_trans), float(m.loss.w_rot), hyp, int(m.val_iterations), norm)
     elif m.kind == "scorer":
         task = ScorerTask(inputs, float(m.margin), hyp)
     else:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+LOSS_NORMS = ("l2", "l1")
+
 
 def refiner_loss(
     trans_pred: torch.Tensor, trans_target: torch.Tensor, rot_pred: torch.Tensor, rot_target: torch.Tensor,
@@ -15,8 +17,8 @@ def refiner_loss(
     ``rot_scale``, the rot_normalizer, so both terms are O(1)) or (N, 3, 3) matrices
     -> (loss, {"trans": .., "rot": ..}).
     """
-    if norm not in ("l2", "l1"):
-        raise ValueError(f"loss norm must be 'l2' or 'l1', got {norm!r}")
+    if norm not in LOSS_NORMS:
+        raise ValueError(f"loss norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
     err = torch.square if norm == "l2" else torch.abs
     lt = err(trans_pred - trans_target).flatten(1).sum(1).mean()
     lr = err((rot_pred - rot_target) / rot_scale).flatten(1).sum(1).mean()

@@ -144,6 +144,11 @@ def test_missing_data_is_one_line_error(tmp_path):
     assert bad.returncode != 0 and "data folder not found" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
+    bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'r'}", "model.loss.norm=huber", check=False)
+    assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
