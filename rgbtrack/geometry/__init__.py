@@ -15,6 +15,7 @@ from rgbtrack.geometry.rotations import (
 )
 from rgbtrack.geometry.se3 import (
     axis_angle_to_matrix,
+    check_shape,
     inv_T,
     make_T,
     matrix_to_axis_angle,
@@ -29,6 +30,7 @@ __all__ = [
     "axis_angle_to_matrix",
     "backproject",
     "box_3d",
+    "check_shape",
     "cluster_rotations",
     "crop_K",
     "crop_window",

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from rgbtrack.geometry.se3 import _check_shape
+from rgbtrack.geometry.se3 import check_shape
 
 # A principal point may sit off-centre (crops, shifted sensors), but one beyond this fraction of the
 # image size outside it almost always means intrinsics written for another resolution.
@@ -22,8 +22,8 @@ def project_points(pts_cam, K):
     pts_cam: (..., N, 3) metres, K: (..., 3, 3) -> uv: (..., N, 2) pixels; leading dims broadcast.
     Points need z > 0; z = 0 gives inf/nan.
     """
-    pts_cam = _check_shape(pts_cam, (..., "N", 3), "pts_cam")
-    K = _check_shape(K, (..., 3, 3), "K")
+    pts_cam = check_shape(pts_cam, (..., "N", 3), "pts_cam")
+    K = check_shape(K, (..., 3, 3), "K")
     uvw = pts_cam @ K.swapaxes(-1, -2)
     return uvw[..., :2] / uvw[..., 2:3]
 
@@ -34,9 +34,9 @@ def backproject(uv, z, K):
     uv: (..., N, 2) pixels, z: (..., N) metres, K: (..., 3, 3) with K[2] = (0, 0, 1)
     -> (..., N, 3); leading dims broadcast.
     """
-    uv = _check_shape(uv, (..., "N", 2), "uv")
-    z = _check_shape(z, (..., "N"), "z")
-    K = _check_shape(K, (..., 3, 3), "K")
+    uv = check_shape(uv, (..., "N", 2), "uv")
+    z = check_shape(z, (..., "N"), "z")
+    K = check_shape(K, (..., 3, 3), "K")
     xp = torch if isinstance(uv, torch.Tensor) else np
     fx, fy = K[..., None, 0, 0], K[..., None, 1, 1]
     skew, cx, cy = K[..., None, 0, 1], K[..., None, 0, 2], K[..., None, 1, 2]
@@ -81,7 +81,7 @@ class Intrinsics:
     @classmethod
     def from_K(cls, K, width, height):
         """Intrinsics from a (3, 3) camera matrix without skew (e.g. a BOP cam_K)."""
-        K = _check_shape(K, (3, 3), "K")
+        K = check_shape(K, (3, 3), "K")
         K = np.asarray(K.tolist(), dtype=np.float64)
         if K[0, 1] != 0 or not np.array_equal(K[2], [0.0, 0.0, 1.0]):
             raise ValueError(f"K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from rgbtrack.geometry.camera import project_points
-from rgbtrack.geometry.se3 import _check_shape, _like, _zeros
+from rgbtrack.geometry.se3 import check_shape, _like, _zeros
 
 # Centre, then +-x and +-y of the camera frame: offsets that, scaled by the radius, span the crop.
 _BOX_OFFSETS = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=np.float64)
@@ -23,8 +23,8 @@ def box_3d(K, t_cam, radius):
     The half-size is the largest pixel offset of the centre +- radius along camera x and y; it bounds
     the sphere's cross-section parallel to the image, not its full silhouette (slightly larger up close).
     """
-    K = _check_shape(K, (..., 3, 3), "K")
-    t_cam = _check_shape(t_cam, (..., 3), "t_cam")
+    K = check_shape(K, (..., 3, 3), "K")
+    t_cam = check_shape(t_cam, (..., 3), "t_cam")
     radius = _like(radius, t_cam)
     pts = t_cam[..., None, :] + radius[..., None, None] * _like(_BOX_OFFSETS, t_cam)
     uv = project_points(pts, K)
@@ -42,7 +42,7 @@ def crop_window(box, out_size):
     box: (..., 4) [x0, y0, x1, y1], out_size: (H, W) -> A: (..., 3, 3), uv_crop = A @ (u, v, 1).
     Box edges map to crop edges, so crop pixel j has its centre at x0 + (j + 0.5) * (x1 - x0) / W.
     """
-    box = _check_shape(box, (..., 4), "box")
+    box = check_shape(box, (..., 4), "box")
     out_h, out_w = out_size
     sx = out_w / (box[..., 2] - box[..., 0])
     sy = out_h / (box[..., 3] - box[..., 1])
@@ -60,7 +60,7 @@ def crop_K(K, A):
 
     K: (..., 3, 3), A: (..., 3, 3) from crop_window -> (..., 3, 3).
     """
-    return _check_shape(A, (..., 3, 3), "A") @ _check_shape(K, (..., 3, 3), "K")
+    return check_shape(A, (..., 3, 3), "A") @ check_shape(K, (..., 3, 3), "K")
 
 
 def warp_to_crop(image, A, out_size, mode="bilinear"):
@@ -70,8 +70,8 @@ def warp_to_crop(image, A, out_size, mode="bilinear"):
     mode: "bilinear" | "nearest" -> (B, C, H_out, W_out) with image's dtype. Integer/bool images
     (masks, ids) are sampled in float32 and rounded back, exact for values below 2**24.
     """
-    image = _check_shape(image, ("B", "C", "H", "W"), "image")
-    A = _check_shape(A, (image.shape[0], 3, 3), "A")
+    image = check_shape(image, ("B", "C", "H", "W"), "image")
+    A = check_shape(A, (image.shape[0], 3, 3), "A")
     if mode not in ("bilinear", "nearest"):
         raise ValueError(f'mode must be "bilinear" or "nearest", got {mode!r}')
     src = image if image.is_floating_point() else image.float()

@@ -7,7 +7,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.se3 import _check_shape
+from rgbtrack.geometry.se3 import check_shape
 
 
 def uniform_so3(n, rng):
@@ -32,7 +32,7 @@ def view_rotation(view_dirs):
     z axis, where that is undefined, uses the object's +y instead. Since the camera looks at the
     centre, R_cam_obj @ view_dir points along camera -z.
     """
-    view_dirs = _check_shape(view_dirs, (..., 3), "view_dirs").astype(np.float64)
+    view_dirs = check_shape(view_dirs, (..., 3), "view_dirs").astype(np.float64)
     norm = np.linalg.norm(view_dirs, axis=-1, keepdims=True)
     if np.any(norm == 0):
         raise ValueError("view_dirs must be non-zero vectors")
@@ -66,8 +66,8 @@ def cluster_rotations(R, sym_R, min_angle_rad=np.pi / 6):
     included) -> (K,) int64 indices into R, increasing. The distance of R_i to R_j is
     min_s angle(R_i, R_j @ sym_R[s]), as poses related by a symmetry render the same image.
     """
-    R = _check_shape(R, ("N", 3, 3), "R")
-    sym_R = _check_shape(sym_R, ("S", 3, 3), "sym_R")
+    R = check_shape(R, ("N", 3, 3), "R")
+    sym_R = check_shape(sym_R, ("S", 3, 3), "sym_R")
     # angle(R_i, R_j S) >= a  <=>  trace(R_i^T R_j S) <= 1 + 2 cos(a), and trace(M S) = <M, S^T>.
     max_trace = 1.0 + 2.0 * np.cos(min_angle_rad)
     sym_T = sym_R.swapaxes(-1, -2).reshape(-1, 9)

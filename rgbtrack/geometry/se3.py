@@ -10,8 +10,9 @@ from kornia.geometry import conversions
 from scipy.spatial.transform import Rotation
 
 
-def _check_shape(x, shape, name):
-    """Return ``x`` as an array (torch tensors pass unchanged) after checking its shape.
+def check_shape(x, shape, name):
+    """Return ``x`` as an array (torch tensors pass unchanged) after checking its shape (the one input check
+    of the package, like kornia's ``KORNIA_CHECK_SHAPE``; ValueError naming ``name`` when it does not fit).
 
     shape: tuple of ints and names (str, any size), optionally led by ``...`` for any leading dims,
     e.g. ``(..., "N", 3)``.
@@ -47,8 +48,8 @@ def make_T(R, t):
 
     R: (..., 3, 3), t: (..., 3) -> T: (..., 4, 4); leading dims broadcast.
     """
-    R = _check_shape(R, (..., 3, 3), "R")
-    t = _check_shape(t, (..., 3), "t")
+    R = check_shape(R, (..., 3, 3), "R")
+    t = check_shape(t, (..., 3), "t")
     T = _zeros(tuple(np.broadcast_shapes(R.shape[:-2], t.shape[:-1])) + (4, 4), R)
     T[..., :3, :3] = R
     T[..., :3, 3] = t
@@ -61,7 +62,7 @@ def inv_T(T):
 
     T: (..., 4, 4) -> (..., 4, 4); e.g. inv_T(T_cam_obj) = T_obj_cam.
     """
-    T = _check_shape(T, (..., 4, 4), "T")
+    T = check_shape(T, (..., 4, 4), "T")
     R_inv = T[..., :3, :3].swapaxes(-1, -2)
     return make_T(R_inv, -(R_inv @ T[..., :3, 3:])[..., 0])
 
@@ -71,8 +72,8 @@ def transform_points(T, pts):
 
     T: (..., 4, 4), pts: (..., N, 3) -> (..., N, 3); leading dims broadcast.
     """
-    T = _check_shape(T, (..., 4, 4), "T")
-    pts = _check_shape(pts, (..., "N", 3), "pts")
+    T = check_shape(T, (..., 4, 4), "T")
+    pts = check_shape(pts, (..., "N", 3), "pts")
     return pts @ T[..., :3, :3].swapaxes(-1, -2) + T[..., None, :3, 3]
 
 
@@ -83,8 +84,8 @@ def rotation_angle(R_a, R_b):
     arccos(trace), which loses all precision for small angles (float32 arccos is blind below ~0.02 deg).
     In torch the gradient is undefined at exactly zero angle.
     """
-    R_a = _check_shape(R_a, (..., 3, 3), "R_a")
-    R_b = _check_shape(R_b, (..., 3, 3), "R_b")
+    R_a = check_shape(R_a, (..., 3, 3), "R_a")
+    R_b = check_shape(R_b, (..., 3, 3), "R_b")
     xp = torch if isinstance(R_a, torch.Tensor) else np
     R = R_a.swapaxes(-1, -2) @ R_b
     cos = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
@@ -101,7 +102,7 @@ def axis_angle_to_matrix(rotvec):
 
     rotvec: (..., 3) -> (..., 3, 3). Torch goes through kornia (differentiable), numpy through scipy.
     """
-    rotvec = _check_shape(rotvec, (..., 3), "rotvec")
+    rotvec = check_shape(rotvec, (..., 3), "rotvec")
     if isinstance(rotvec, torch.Tensor):
         return conversions.axis_angle_to_rotation_matrix(rotvec)
     R = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix()
@@ -113,7 +114,7 @@ def matrix_to_axis_angle(R):
 
     R: (..., 3, 3) -> (..., 3). Torch goes through kornia, numpy through scipy.
     """
-    R = _check_shape(R, (..., 3, 3), "R")
+    R = check_shape(R, (..., 3, 3), "R")
     if isinstance(R, torch.Tensor):
         return conversions.rotation_matrix_to_axis_angle(R)
     rotvec = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec()
@@ -126,7 +127,7 @@ def rotation_6d_to_matrix(x):
     x: (..., 6) torch -> (..., 3, 3). The two 3-vectors become the first two ROWS of R (PyTorch3D
     convention), so the inverse map is ``R[..., :2, :].reshape(..., 6)``.
     """
-    x = torch.as_tensor(_check_shape(x, (..., 6), "x"))
+    x = torch.as_tensor(check_shape(x, (..., 6), "x"))
     b1 = torch.nn.functional.normalize(x[..., :3], dim=-1)
     a2 = x[..., 3:]
     b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)

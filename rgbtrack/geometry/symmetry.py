@@ -7,7 +7,7 @@ T_cam_obj @ T for every T in the group.
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.se3 import _check_shape, make_T
+from rgbtrack.geometry.se3 import check_shape, make_T
 
 
 def symmetry_transforms(discrete, continuous, max_step_rad=np.pi / 36):
@@ -23,12 +23,12 @@ def symmetry_transforms(discrete, continuous, max_step_rad=np.pi / 36):
     """
     if not max_step_rad > 0:
         raise ValueError(f"max_step_rad must be positive, got {max_step_rad}")
-    T_disc = [np.eye(4)] + [_check_shape(T, (4, 4), "discrete symmetry").astype(np.float64) for T in discrete]
+    T_disc = [np.eye(4)] + [check_shape(T, (4, 4), "discrete symmetry").astype(np.float64) for T in discrete]
     T_cont = [np.eye(4)]
     n_steps = int(np.ceil(2 * np.pi / max_step_rad))
     for sym in continuous:
-        axis = _check_shape(sym["axis"], (3,), "symmetry axis").astype(np.float64)
-        offset = _check_shape(sym["offset"], (3,), "symmetry offset").astype(np.float64)
+        axis = check_shape(sym["axis"], (3,), "symmetry axis").astype(np.float64)
+        offset = check_shape(sym["offset"], (3,), "symmetry offset").astype(np.float64)
         if not np.linalg.norm(axis) > 0:
             raise ValueError("continuous symmetry axis must be a non-zero vector")
         angles = 2 * np.pi * np.arange(1, n_steps) / n_steps

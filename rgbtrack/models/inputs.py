@@ -8,16 +8,16 @@ channel that tells the two apart.
 import torch
 
 from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.se3 import _check_shape
+from rgbtrack.geometry.se3 import check_shape
 
 
 def _xyz_and_valid(depth, K_crop, t_center, radius, min_depth):
     """(N, 3, S, S) float32 normalised xyz (0 where invalid) and (N, S, S) bool validity."""
-    depth = torch.as_tensor(_check_shape(depth, ("N", "H", "W"), "depth"), dtype=torch.float32)
+    depth = torch.as_tensor(check_shape(depth, ("N", "H", "W"), "depth"), dtype=torch.float32)
     n, h, w = depth.shape
     device = depth.device
-    K_crop = torch.as_tensor(_check_shape(K_crop, (n, 3, 3), "K_crop"), dtype=torch.float32, device=device)
-    t_center = torch.as_tensor(_check_shape(t_center, (n, 3), "t_center"), dtype=torch.float32, device=device)
+    K_crop = torch.as_tensor(check_shape(K_crop, (n, 3, 3), "K_crop"), dtype=torch.float32, device=device)
+    t_center = torch.as_tensor(check_shape(t_center, (n, 3), "t_center"), dtype=torch.float32, device=device)
     radius = torch.as_tensor(radius, dtype=torch.float32, device=device).reshape(-1, 1, 1, 1)
     rows, cols = torch.meshgrid(
         torch.arange(h, dtype=torch.float32, device=device),
@@ -46,8 +46,8 @@ def _rgb(rgb, device):
     """(N, S, S, 3) uint8 or (N, 3, S, S) float in [0, 1] -> (N, 3, S, S) float32 on ``device``."""
     rgb = torch.as_tensor(rgb, device=device)
     if rgb.dtype == torch.uint8:
-        return _check_shape(rgb, ("N", "H", "W", 3), "uint8 rgb").permute(0, 3, 1, 2).float() / 255.0
-    return _check_shape(rgb, ("N", 3, "H", "W"), "float rgb").float()
+        return check_shape(rgb, ("N", "H", "W", 3), "uint8 rgb").permute(0, 3, 1, 2).float() / 255.0
+    return check_shape(rgb, ("N", 3, "H", "W"), "float rgb").float()
 
 
 def pair_inputs(
@@ -72,13 +72,13 @@ def pair_inputs(
     device = rgb_A.device if isinstance(rgb_A, torch.Tensor) else None
     rgb_A, rgb_B = _rgb(rgb_A, device), _rgb(rgb_B, device)
     n, _, h, w = rgb_A.shape
-    _check_shape(rgb_B, tuple(rgb_A.shape), "rgb_B")
-    depth_A = _check_shape(torch.as_tensor(depth_A, device=device), (n, h, w), "depth_A")
+    check_shape(rgb_B, tuple(rgb_A.shape), "rgb_B")
+    depth_A = check_shape(torch.as_tensor(depth_A, device=device), (n, h, w), "depth_A")
     xyz_A, valid_A = _xyz_and_valid(depth_A, K_crop, t_center, radius, min_depth)
     if depth_B is None:
         xyz_B, valid_B = torch.zeros_like(xyz_A), torch.zeros_like(valid_A)
     else:
-        depth_B = _check_shape(torch.as_tensor(depth_B, device=device), (n, h, w), "depth_B")
+        depth_B = check_shape(torch.as_tensor(depth_B, device=device), (n, h, w), "depth_B")
         xyz_B, valid_B = _xyz_and_valid(depth_B, K_crop, t_center, radius, min_depth)
     A, B = torch.cat([rgb_A, xyz_A], 1), torch.cat([rgb_B, xyz_B], 1)
     if validity:

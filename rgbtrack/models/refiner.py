@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from rgbtrack.geometry.se3 import (
-    _check_shape,
+    check_shape,
     axis_angle_to_matrix,
     make_T,
     matrix_to_axis_angle,
@@ -96,7 +96,7 @@ def decoded_rotation(out: RefineOutput, rot_rep: str, rot_normalizer: float):
     axis_angle -> (N, 3) rotation vector tanh(rot) * rot_normalizer (radians, each component bounded);
     6d -> (N, 3, 3) matrix by Gram-Schmidt of the two rows.
     """
-    rot = _check_shape(out.rot, ("N", _rot_dim(rot_rep)), "out.rot")
+    rot = check_shape(out.rot, ("N", _rot_dim(rot_rep)), "out.rot")
     if rot_rep == "axis_angle":
         return torch.tanh(rot) * rot_normalizer
     return rotation_6d_to_matrix(rot)
@@ -109,8 +109,8 @@ def apply_refine(T_cam_obj, out: RefineOutput, radius, rot_rep: str, rot_normali
     T_cam_obj: (N, 4, 4), radius: (N,) or float metres (mesh radius) -> (N, 4, 4). Differentiable.
     """
     _check_trans_rep(trans_rep)
-    T = _check_shape(T_cam_obj, ("N", 4, 4), "T_cam_obj")
-    trans = _check_shape(out.trans, (T.shape[0], 3), "out.trans")
+    T = check_shape(T_cam_obj, ("N", 4, 4), "T_cam_obj")
+    trans = check_shape(out.trans, (T.shape[0], 3), "out.trans")
     dR = decoded_rotation(out, rot_rep, rot_normalizer)
     if rot_rep == "axis_angle":
         dR = axis_angle_to_matrix(dR)
@@ -134,8 +134,8 @@ def refine_targets(T_in, T_gt, radius, rot_rep: str, trans_rep: str = "radius"):
     """
     _rot_dim(rot_rep)
     _check_trans_rep(trans_rep)
-    T_in = _check_shape(T_in, ("N", 4, 4), "T_in")
-    T_gt = _check_shape(T_gt, (T_in.shape[0], 4, 4), "T_gt")
+    T_in = check_shape(T_in, ("N", 4, 4), "T_in")
+    T_gt = check_shape(T_gt, (T_in.shape[0], 4, 4), "T_gt")
     t_in, t_gt, r = T_in[:, :3, 3], T_gt[:, :3, 3], _radius(radius, T_in)
     if trans_rep == "radius":
         trans_target = (t_gt - t_in) / r

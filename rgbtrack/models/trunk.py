@@ -13,7 +13,7 @@ import math
 import torch
 from torch import nn
 
-from rgbtrack.geometry.se3 import _check_shape
+from rgbtrack.geometry.se3 import check_shape
 
 
 def _channels(c, width):
@@ -115,8 +115,8 @@ class PairEncoder(nn.Module):
 
     def forward(self, A, B):
         """A, B: (N, C_in, S, S) -> tokens (N, (S/8)^2, dim)."""
-        A = _check_shape(A, ("N", self.in_channels, "H", "W"), "A")
-        B = _check_shape(B, tuple(A.shape), "B")
+        A = check_shape(A, ("N", self.in_channels, "H", "W"), "A")
+        B = check_shape(B, tuple(A.shape), "B")
         h, w = A.shape[-2:]
         if h % 8 or w % 8:
             raise ValueError(f"crop size must be divisible by 8 (three stride-2 stages), got {h}x{w}")
