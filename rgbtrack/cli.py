@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+from rgbtrack.config import CONF_DIR as _CONF_DIR
+from rgbtrack.errors import RgbtrackError
+
+CONF_DIR = str(_CONF_DIR)
 ASSET_OBJECTS = Path(__file__).resolve().parent / "assets" / "objects"
 # The box bundle made by scripts/train_box.sh (the documented CPU recipe), for the demo and the tests.
 SHIPPED_BUNDLE = Path(__file__).resolve().parent / "assets" / "bundles" / "box_cpu.pt"
+# Errors of the file system that name the path: a user can fix them, so one line, no traceback.
+USER_ERRORS = (RgbtrackError, FileNotFoundError, FileExistsError, PermissionError, NotADirectoryError,
+               IsADirectoryError)
 
 
 def builtin_object(name: str) -> Path:
@@ -16,7 +25,7 @@ def builtin_object(name: str) -> Path:
     path = ASSET_OBJECTS / name / f"{name}.obj"
     if not path.is_file():
         known = sorted(p.name for p in ASSET_OBJECTS.iterdir() if p.is_dir()) if ASSET_OBJECTS.is_dir() else []
-        raise ValueError(f"no shipped object {name!r} (have: {', '.join(known)})")
+        raise RgbtrackError(f"no shipped object {name!r} (have: {', '.join(known)})")
     return path
 
 
@@ -45,3 +54,13 @@ def fail(prog: str, error: BaseException) -> None:
     """Exit with one line naming the problem instead of a traceback."""
     msg = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
     sys.exit(f"{prog}: error: {msg}")
+
+
+@contextlib.contextmanager
+def main_guard(prog: str) -> Iterator[None]:
+    """The one place every entry point turns the project's user-facing errors into a one-line exit."""
+    try:
+        yield
+    except USER_ERRORS as e:
+        logging.getLogger(f"rgbtrack.{prog}").debug("user error", exc_info=True)
+        fail(prog, e)

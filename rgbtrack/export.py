@@ -8,22 +8,16 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, fail
-from rgbtrack.models.bundle import BundleError, load_bundle, save_bundle
-
-
-def run_bundle(path: str | Path) -> Path:
-    """A run folder's bundle.pt (a bundle file passes through)."""
-    path = Path(path)
-    return path / "bundle.pt" if path.is_dir() else path
+from rgbtrack.cli import CONF_DIR, main_guard
+from rgbtrack.models.bundle import BundleError, bundle_path, load_bundle, save_bundle
 
 
 def join_runs(refiner: str | Path, scorer: str | Path, out: str | Path) -> dict:
     """Write ``out`` holding the refiner of one run and the scorer of another; checks both first."""
-    ref = load_bundle(run_bundle(refiner), require=("refiner",))["refiner"]
-    sco = load_bundle(run_bundle(scorer), require=("scorer",))["scorer"]
+    ref = load_bundle(refiner, require=("refiner",))["refiner"]
+    sco = load_bundle(scorer, require=("scorer",))["scorer"]
     if ref.inputs["depth_input"] != sco.inputs["depth_input"]:
-        raise BundleError(f"{run_bundle(refiner)} and {run_bundle(scorer)}: one uses observed depth, the other not")
+        raise BundleError(f"{bundle_path(refiner)} and {bundle_path(scorer)}: one uses observed depth, the other not")
     save_bundle(out, {"refiner": ref, "scorer": sco})
     load_bundle(out, require=("refiner", "scorer"))
     return {"out": str(out), **{k: {"steps": e.provenance.get("steps"), "model": e.provenance.get("model"),
@@ -32,10 +26,8 @@ def join_runs(refiner: str | Path, scorer: str | Path, out: str | Path) -> dict:
 
 @hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with main_guard("export"):
         print(json.dumps(join_runs(cfg.refiner, cfg.scorer, cfg.out)))
-    except BundleError as e:
-        fail("export", e)
 
 
 if __name__ == "__main__":

@@ -16,9 +16,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from rgbtrack.cli import CONF_DIR, builtin_object, fail
-from rgbtrack.data.mesh import MeshError
-from rgbtrack.data.synth.job import GenDataError, GenJob, run
+from rgbtrack.cli import CONF_DIR, builtin_object, main_guard
+from rgbtrack.config import build, plain, value
+from rgbtrack.data.synth.job import GenJob, run
 from rgbtrack.data.synth.scenes import SceneConfig
 
 
@@ -26,32 +26,27 @@ def job_from_config(cfg: DictConfig) -> GenJob:
     """Build the job from a composed gen_data config (also used by tests with Hydra's compose API)."""
     if cfg.objects is None:
         objects = [builtin_object(n) for n in cfg.object_set.builtin]
-        units = cfg.object_set.units
+        units = str(cfg.object_set.units)
     else:
         objects = [Path(p) for p in (cfg.objects if OmegaConf.is_list(cfg.objects) else [cfg.objects])]
-        units = cfg.units
-    scene = OmegaConf.to_container(cfg.scene, resolve=True)
-    scene = SceneConfig(**{k: tuple(v) if isinstance(v, list) and k != "segments" else v
-                           for k, v in scene.items()})
+        units = str(cfg.units)
     return GenJob(
-        n=int(cfg.n), out=Path(cfg.out), objects=objects, units=units, seed=int(cfg.seed),
-        workers=int(cfg.workers), shard=int(cfg.shard), num_shards=int(cfg.num_shards), mode=cfg.mode,
-        renderer=cfg.renderer.backend, renderer_args=OmegaConf.to_container(cfg.renderer.args, resolve=True),
-        backgrounds=None if cfg.backgrounds is None else Path(cfg.backgrounds), rgb_ext=cfg.rgb_ext,
-        scene=scene, progress=bool(cfg.progress),
+        n=value(cfg, "n", int), out=Path(cfg.out), objects=objects, units=units, seed=value(cfg, "seed", int),
+        workers=value(cfg, "workers", int), shard=value(cfg, "shard", int), num_shards=value(cfg, "num_shards", int),
+        mode=str(cfg.mode), renderer=str(cfg.renderer.backend), renderer_args=plain(cfg.renderer.args),
+        backgrounds=None if cfg.backgrounds is None else Path(cfg.backgrounds), rgb_ext=str(cfg.rgb_ext),
+        scene=build(SceneConfig, cfg.scene, where="scene"), progress=value(cfg, "progress", bool),
     )
 
 
 @hydra.main(config_path=CONF_DIR, config_name="gen_data", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with main_guard("gen_data"):
         summary = run(job_from_config(cfg))
-    except (GenDataError, MeshError, ValueError, FileNotFoundError, FileExistsError) as e:
-        fail("gen_data", e)
-    seqs = summary.pop("sequences")
-    print(json.dumps(summary))
-    for s in seqs:
-        print(json.dumps({"sequence": s["scene_id"], **s["difficulty"]}))
+        seqs = summary.pop("sequences")
+        print(json.dumps(summary))
+        for s in seqs:
+            print(json.dumps({"sequence": s["scene_id"], **s["difficulty"]}))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 
 def _bench(backend: str, n_frames: int) -> dict:
     from rgbtrack.cli import builtin_object
-    from rgbtrack.data.mesh import load_object
+    from rgbtrack.data.objects import load_object
     from rgbtrack.data.synth.assets import build_pool
     from rgbtrack.data.synth.scenes import SceneConfig, scene_rng, training_scene
     from rgbtrack.geometry.crop import box_3d, crop_K, crop_window

@@ -28,7 +28,7 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
-from rgbtrack.infer.predictors import PoseRefiner, PoseScorer
+from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.render import make_renderer
 from rgbtrack.train.__main__ import task_from_config

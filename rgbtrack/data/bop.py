@@ -4,7 +4,7 @@ Inside rgbtrack everything is in metres; millimetres exist only in the files, co
 read. Poses are ``T_cam_obj`` (4, 4), mapping object points to OpenCV camera points. The GT info fields
 (bboxes, pixel counts, visible fraction) follow bop_toolkit's ``scripts/calc_gt_info.py``.
 
-Layout (all paths come from ``BOP_PATHS``)::
+Layout (all paths come from ``rgbtrack.data.layouts.BOP_PATHS``)::
 
     models/models_info.json, models/obj_000001.ply                      (mm)
     {split}/{scene_id:06d}/rgb/{im_id:06d}.jpg|.png
@@ -20,38 +20,20 @@ import json
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from types import MappingProxyType
 
 import numpy as np
 import trimesh
 
 from rgbtrack.data.io import read_image, write_bytes_atomic, write_image_atomic, write_json_atomic
-from rgbtrack.data.mesh import mesh_diameter
+from rgbtrack.data.layouts import BOP_PATHS, BOP_RGB_EXTS, BOP_TRAIN_SPLIT, MM_PER_M
+from rgbtrack.errors import RgbtrackError
+from rgbtrack.geometry.se3 import make_T
 
-# Every BOP path, as format strings (like bop_toolkit's dataset_params). Model paths are relative to the
-# models folder, scene files to the scene folder.
-BOP_PATHS = MappingProxyType(
-    {
-        "models_dir": "models",
-        "models_info": "models_info.json",
-        "model": "obj_{obj_id:06d}.ply",
-        "scene_dir": "{split}/{scene_id:06d}",
-        "rgb": "rgb/{im_id:06d}{ext}",
-        "depth": "depth/{im_id:06d}.png",
-        "mask": "mask/{im_id:06d}_{gt_id:06d}.png",
-        "mask_visib": "mask_visib/{im_id:06d}_{gt_id:06d}.png",
-        "scene_gt": "scene_gt.json",
-        "scene_camera": "scene_camera.json",
-        "scene_gt_info": "scene_gt_info.json",
-    }
-)
-RGB_EXTS = (".jpg", ".png")
-MM_PER_M = 1000.0
 # models_info fields that are lengths (converted mm <-> m).
 _INFO_LENGTHS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
 
 
-class BopFormatError(ValueError):
+class BopFormatError(RgbtrackError):
     """A BOP file that is missing or malformed; the one-line message names the file and the problem."""
 
 
@@ -208,10 +190,7 @@ def _info_to_json(info: GTInfo) -> dict:
 
 
 def _Rt_mm_to_T(R: list, t_mm: list) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(R, np.float64).reshape(3, 3)
-    T[:3, 3] = np.asarray(t_mm, np.float64).reshape(3) / MM_PER_M
-    return T
+    return make_T(np.asarray(R, np.float64).reshape(3, 3), np.asarray(t_mm, np.float64).reshape(3) / MM_PER_M)
 
 
 class BopSceneWriter:
@@ -236,8 +215,8 @@ class BopSceneWriter:
         jpeg_quality: int = 95,
         depth_scale: float = 0.1,
     ):
-        if rgb_ext not in RGB_EXTS:
-            raise ValueError(f"rgb_ext must be one of {RGB_EXTS}, got {rgb_ext!r}")
+        if rgb_ext not in BOP_RGB_EXTS:
+            raise ValueError(f"rgb_ext must be one of {BOP_RGB_EXTS}, got {rgb_ext!r}")
         if not depth_scale > 0:
             raise ValueError(f"depth_scale must be > 0, got {depth_scale}")
         self.scene_dir = Path(scene_dir)
@@ -318,17 +297,6 @@ class BopSceneWriter:
             write_json_atomic(self.scene_dir / BOP_PATHS[key], dict(sorted(content.items())))
 
 
-def models_info_from_mesh(mesh: trimesh.Trimesh) -> dict:
-    """models_info fields of a mesh in metres: diameter (max vertex distance), min_x/y/z, size_x/y/z."""
-    lo, hi = np.asarray(mesh.bounds, np.float64)
-    size = hi - lo
-    info = {"diameter": mesh_diameter(mesh.vertices)}
-    for i, axis in enumerate("xyz"):
-        info[f"min_{axis}"] = float(lo[i])
-        info[f"size_{axis}"] = float(size[i])
-    return info
-
-
 def models_info_to_mm(info: dict) -> dict:
     """One object's models_info from metres (symmetries as (4, 4) / {axis, offset} arrays) to BOP JSON mm."""
     out = {k: float(info[k]) * MM_PER_M for k in _INFO_LENGTHS}
@@ -374,7 +342,7 @@ def models_info_from_mm(info: dict) -> dict:
 def write_models(
     models_dir: str | os.PathLike,
     meshes: dict[int, trimesh.Trimesh],
-    infos: dict[int, dict] | None = None,
+    infos: dict[int, dict],
 ) -> None:
     """Writes obj_XXXXXX.ply (mm) and models_info.json (mm) for meshes given in metres.
 
@@ -383,11 +351,9 @@ def write_models(
     Args:
         models_dir: the ``models`` folder (created).
         meshes: {obj_id: mesh in metres}.
-        infos: {obj_id: models_info in metres, see ``models_info_to_mm``}; None computes them from the meshes.
+        infos: {obj_id: models_info in metres, see ``models_info_to_mm`` (``ObjectModel.models_info``)}.
     """
     models_dir = Path(models_dir)
-    if infos is None:
-        infos = {obj_id: models_info_from_mesh(m) for obj_id, m in meshes.items()}
     if set(infos) != set(meshes):
         raise ValueError(f"models_info ids {sorted(infos)} differ from mesh ids {sorted(meshes)}")
     for obj_id, mesh in sorted(meshes.items()):
@@ -432,7 +398,8 @@ def _floats(entry: dict, key: str, n: int, where: str) -> list:
     return a.tolist()
 
 
-def _read_image_bop(path: Path) -> np.ndarray:
+def read_image_bop(path: Path) -> np.ndarray:
+    """``read_image`` with its errors as BopFormatError (one line naming the file)."""
     try:
         return read_image(path)
     except (FileNotFoundError, ValueError) as e:
@@ -447,7 +414,7 @@ class BopDataset:
         split: e.g. "train_pbr", "test".
     """
 
-    def __init__(self, root: str | os.PathLike, split: str = "train_pbr"):
+    def __init__(self, root: str | os.PathLike, split: str = BOP_TRAIN_SPLIT):
         self.root = Path(root)
         self.split = split
         self._cache: dict[tuple[int, str], dict[int, object]] = {}
@@ -544,11 +511,11 @@ class BopDataset:
     def rgb_path(self, scene_id: int, im_id: int) -> Path:
         """The rgb image of a frame, .jpg or .png, whichever exists."""
         sdir = scene_dir(self.root, self.split, scene_id)
-        for ext in RGB_EXTS:
+        for ext in BOP_RGB_EXTS:
             p = sdir / BOP_PATHS["rgb"].format(im_id=im_id, ext=ext)
             if p.is_file():
                 return p
-        raise BopFormatError(f"rgb: no {im_id:06d}{'/'.join(RGB_EXTS)} image in {sdir / 'rgb'}")
+        raise BopFormatError(f"rgb: no {im_id:06d}{'/'.join(BOP_RGB_EXTS)} image in {sdir / 'rgb'}")
 
     def read_frame(self, scene_id: int, im_id: int) -> BopFrame:
         """Loads one frame: rgb, depth (metres), camera, poses, masks and GT info."""
@@ -561,12 +528,12 @@ class BopDataset:
                 f"{len(gts)} in {sdir}"
             )
         rgb_path = self.rgb_path(scene_id, im_id)
-        rgb = _read_image_bop(rgb_path)
+        rgb = read_image_bop(rgb_path)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise BopFormatError(f"{rgb_path.name}: expected an 8-bit RGB image, got {rgb.dtype} {rgb.shape}")
         hw = rgb.shape[:2]
         depth_path = sdir / BOP_PATHS["depth"].format(im_id=im_id)
-        depth_raw = _read_image_bop(depth_path)
+        depth_raw = read_image_bop(depth_path)
         if depth_raw.shape != hw:
             raise BopFormatError(
                 f"{depth_path.name}: shape {depth_raw.shape} differs from rgb {hw} in {sdir}"
@@ -577,7 +544,7 @@ class BopDataset:
         for k, key in enumerate(("mask", "mask_visib")):
             for gt_id in range(len(gts)):
                 p = sdir / BOP_PATHS[key].format(im_id=im_id, gt_id=gt_id)
-                m = _read_image_bop(p)
+                m = read_image_bop(p)
                 if m.shape[:2] != hw:
                     raise BopFormatError(f"{p.name}: shape {m.shape} differs from rgb {hw} in {p.parent}")
                 masks[k, gt_id] = m > 0 if m.ndim == 2 else np.any(m > 0, axis=2)

@@ -9,80 +9,21 @@
     SEQ/mesh/<name>.obj (+ .mtl, texture)   metres
     SEQ/annotated_poses/000000.txt     4x4 T_cam_obj, metres, one row per line
 
-Frames are matched by file stem, so sequences written here (``{i:06d}``) and the original timestamp-named
-ones read the same way.
+Paths come from ``rgbtrack.data.layouts.DEMO_PATHS``. Frames are matched by file stem, so sequences
+written here (``{i:06d}``) and the original timestamp-named ones read the same way, and a frame's stem
+is its id all the way to the tracker's outputs.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from types import MappingProxyType
 
 import numpy as np
 import trimesh
 
 from rgbtrack.data.io import read_image, write_bytes_atomic, write_image_atomic
-
-DEMO_PATHS = MappingProxyType(
-    {
-        "rgb": "rgb/{stem}.png",
-        "depth": "depth/{stem}.png",
-        "mask": "masks/{stem}.png",
-        "pose": "annotated_poses/{stem}.txt",
-        "cam_K": "cam_K.txt",
-        "mesh_dir": "mesh",
-        "stem": "{i:06d}",
-    }
-)
-MM_PER_M = 1000.0
-
-
-def _read_matrix(path: str | os.PathLike, shape: tuple[int, int]) -> np.ndarray:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path.name}: no such file {path}")
-    try:
-        M = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except ValueError as e:
-        raise ValueError(f"{path.name}: not a whitespace-separated number matrix ({e}) in {path}") from e
-    if M.shape != shape:
-        raise ValueError(f"{path.name}: expected a {shape[0]}x{shape[1]} matrix, got {M.shape} in {path}")
-    if not np.all(np.isfinite(M)):
-        raise ValueError(f"{path.name}: non-finite values in {path}")
-    return M
-
-
-def _matrix_text(M: np.ndarray) -> bytes:
-    # repr-precision floats so a write/read round trip is exact
-    return "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in M).encode()
-
-
-def _write_matrix(path: str | os.PathLike, M: np.ndarray, shape: tuple[int, int], what: str) -> Path:
-    M = np.asarray(M, np.float64)
-    if M.shape != shape or not np.all(np.isfinite(M)):
-        raise ValueError(f"{Path(path).name}: {what} must be a finite {shape} matrix, got shape {M.shape}")
-    return write_bytes_atomic(path, _matrix_text(M))
-
-
-def write_cam_K(path: str | os.PathLike, K: np.ndarray) -> Path:
-    """Writes (3, 3) intrinsics as cam_K.txt."""
-    return _write_matrix(path, K, (3, 3), "K")
-
-
-def read_cam_K(path: str | os.PathLike) -> np.ndarray:
-    """Reads cam_K.txt -> (3, 3) float64. Raises FileNotFoundError / ValueError naming the file."""
-    return _read_matrix(path, (3, 3))
-
-
-def write_pose(path: str | os.PathLike, T: np.ndarray) -> Path:
-    """Writes a (4, 4) transform in metres as a text file of 4 rows."""
-    return _write_matrix(path, T, (4, 4), "pose")
-
-
-def read_pose(path: str | os.PathLike) -> np.ndarray:
-    """Reads a 4x4 pose text file -> (4, 4) float64 metres; FileNotFoundError / ValueError name the file."""
-    return _read_matrix(path, (4, 4))
+from rgbtrack.data.layouts import DEMO_PATHS, MM_PER_M, frame_stem, image_files, read_cam_K, read_pose, write_pose
 
 
 def write_demo_frame(
@@ -104,8 +45,8 @@ def write_demo_frame(
         T_cam_obj: (4, 4) metres.
     """
     seq_dir = Path(seq_dir)
-    stem = DEMO_PATHS["stem"].format(i=i)
-    write_image_atomic(seq_dir / DEMO_PATHS["rgb"].format(stem=stem), rgb)
+    stem = frame_stem(i)
+    write_image_atomic(seq_dir / DEMO_PATHS["rgb_dir"] / f"{stem}.png", rgb)
     if depth_m is not None:
         path = seq_dir / DEMO_PATHS["depth"].format(stem=stem)
         d = np.asarray(depth_m, np.float64)
@@ -169,23 +110,28 @@ class DemoSequence:
         seq_dir: the sequence folder.
         K: (3, 3) intrinsics from cam_K.txt.
         rgb_paths: the frames, sorted by file name.
+        stems: the frames' file stems, their ids in every output.
     Raises:
-        FileNotFoundError: rgb/ or cam_K.txt missing, or rgb/ has no .png/.jpg (message names the path).
+        FileNotFoundError: rgb/ or cam_K.txt missing, or rgb/ has no image (message names the path).
         ValueError: cam_K.txt is malformed.
     """
 
     def __init__(self, seq_dir: str | os.PathLike):
         self.seq_dir = Path(seq_dir)
-        rgb_dir = (self.seq_dir / DEMO_PATHS["rgb"].format(stem="x")).parent
+        rgb_dir = self.seq_dir / DEMO_PATHS["rgb_dir"]
         if not rgb_dir.is_dir():
-            raise FileNotFoundError(f"rgb: folder missing in {self.seq_dir}")
-        self.rgb_paths = sorted(p for p in rgb_dir.iterdir() if p.suffix.lower() in (".png", ".jpg"))
+            raise FileNotFoundError(f"{rgb_dir}: rgb folder missing")
+        self.rgb_paths = image_files(rgb_dir)
         if not self.rgb_paths:
-            raise FileNotFoundError(f"rgb: no .png/.jpg frames in {rgb_dir}")
+            raise FileNotFoundError(f"{rgb_dir}: no image frames")
         self.K = read_cam_K(self.seq_dir / DEMO_PATHS["cam_K"])
 
     def __len__(self) -> int:
         return len(self.rgb_paths)
+
+    @property
+    def stems(self) -> list[str]:
+        return [p.stem for p in self.rgb_paths]
 
     def _optional(self, key: str, i: int) -> Path | None:
         p = self.seq_dir / DEMO_PATHS[key].format(stem=self.rgb_paths[i].stem)

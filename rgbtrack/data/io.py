@@ -22,9 +22,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from rgbtrack.errors import RgbtrackError
+
 TMP_PREFIX = ".tmp-"
 # The pid is the last "-<digits>" group; the random suffix of temp files is hex.
 _TMP_RE = re.compile(r"^\.tmp-.+-(\d+)(?:\.[0-9a-f]+)?$")
+# What encode_image can write (rgbtrack.data.layouts.IMAGE_SUFFIXES lists what the readers accept).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
@@ -119,7 +122,7 @@ def encode_image(suffix: str, array: np.ndarray, jpeg_quality: int = 95) -> byte
     """Encodes an image for a file with this suffix.
 
     Args:
-        suffix: ".png", ".jpg" or ".jpeg".
+        suffix: one of IMAGE_SUFFIXES.
         array: (H, W, 3) uint8 RGB, (H, W, 4) uint8 RGBA, (H, W) uint8 grey, (H, W) uint16 (PNG only,
             e.g. depth) or (H, W) bool mask (written as 0/255 uint8).
         jpeg_quality: 0..100, JPEG only.
@@ -166,6 +169,10 @@ def write_image_atomic(
     return write_bytes_atomic(path, data, fsync=fsync)
 
 
+class ImageError(RgbtrackError):
+    """An image file that cannot be decoded; the message names it."""
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Reads an image as stored: colour as RGB(A) uint8, grey as (H, W) uint8 or uint16.
 
@@ -173,14 +180,14 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         (H, W, 3) / (H, W, 4) RGB(A) or (H, W) array, dtype as in the file.
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file cannot be decoded.
+        ImageError: the file cannot be decoded (truncated, corrupt, not an image).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path.name}: no such image file {path}")
     im = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_UNCHANGED)
     if im is None:
-        raise ValueError(f"{path.name}: cannot decode image (corrupt or not an image) {path}")
+        raise ImageError(f"{path}: cannot decode image (truncated, corrupt or not an image)")
     if im.ndim == 3 and im.shape[2] == 3:
         return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
     if im.ndim == 3 and im.shape[2] == 4:

@@ -16,13 +16,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, fail
-from rgbtrack.data.bop import BopFormatError
+from rgbtrack.cli import CONF_DIR, main_guard
 from rgbtrack.data.io import write_json_atomic
-from rgbtrack.data.mesh import MeshError
-from rgbtrack.eval.bop_results import BopResultsError, evaluate_bop
+from rgbtrack.eval.bop_results import evaluate_bop
 from rgbtrack.eval.report import write_report
-from rgbtrack.eval.sequences import EvalError, evaluate
+from rgbtrack.eval.sequences import evaluate
 
 
 def run(cfg: DictConfig) -> dict:
@@ -44,10 +42,8 @@ def run(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path=CONF_DIR, config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with main_guard("eval"):
         print(json.dumps(run(cfg)))
-    except (EvalError, BopResultsError, MeshError, BopFormatError, FileNotFoundError, ValueError) as e:
-        fail("eval", e)
 
 
 if __name__ == "__main__":

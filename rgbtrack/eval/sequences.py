@@ -12,16 +12,16 @@ Layouts read (``SEQ`` a sequence name, ``METHOD`` a tracker variant)::
     gt/sequences/SEQ/... + gt/test/SEQ/          gen_data's sequence output: the BOP copy beside it gives
                                                  the object's visibility per frame (full occlusions)
 
-Predicted frame i is ``ob_in_cam/{i:06d}.txt`` (rgbtrack) or ``ob_in_cam/{stem}.txt`` named after the rgb
-frame (FoundationPose's demo writer); ground truth and predictions are T_cam_obj in metres in the user's
-mesh frame, so the model points are the mesh's vertices in that frame. A missing, malformed or non-finite
-predicted pose is a failed frame (every error +inf).
+Layouts are ``rgbtrack.data.layouts``'. A predicted frame is ``ob_in_cam/{stem}.txt`` named after the
+rgb frame's stem (what rgbtrack and FoundationPose's demo writer both write); ground truth and
+predictions are T_cam_obj in metres in the user's mesh frame, so the model points are the mesh's
+vertices in that frame. A missing, malformed or non-finite predicted pose is a failed frame (every error
++inf), and a sequence of gt that a method has no output for is all failed frames (with a warning).
 """
 
 from __future__ import annotations
 
-import csv
-import json
+import logging
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -30,23 +30,31 @@ from pathlib import Path
 import numpy as np
 
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.demo_layout import DEMO_PATHS, read_pose
-from rgbtrack.data.mesh import ObjectModel, load_object
-from rgbtrack.eval import metrics, pose_error
+from rgbtrack.data.layouts import (
+    BOP_TEST_SPLIT,
+    DEMO_PATHS,
+    GEN_PATHS,
+    TRACK_PATHS,
+    ScaleRecord,
+    TrackOutput,
+    image_files,
+    read_pose,
+)
+from rgbtrack.data.objects import ObjectModel, load_object
+from rgbtrack.errors import RgbtrackError
+from rgbtrack.eval import metrics
+from rgbtrack.geometry import pose_error
 
-PRED_POSES = "ob_in_cam"
-TRACK_LOG = "track_log.csv"
-SCALE_FILE = "scale.json"
-GEN_SEQUENCES = "sequences"  # gen_data's folder of demo-layout sequences (rgbtrack.data.synth.job.SEQ_DIR)
-BOP_SPLIT = "test"  # ... and the split of its BOP copy, scene folder = the sequence name
+log = logging.getLogger(__name__)
+
+PRED_POSES = TRACK_PATHS["pose_dir"]
 RECALL_FRACTION = 0.1  # recall: ADD-S < 0.1 x diameter
 AUC_MAX_M = 0.1  # AUC thresholds 0..0.1 m
 FULL_OCCLUSION_MIN_FRAMES = 5  # a full occlusion keeps the visible fraction at 0 for >= 5 frames
 MAX_MODEL_POINTS = 1000
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
-class EvalError(ValueError):
+class EvalError(RgbtrackError):
     """Folders that do not fit together; the one-line message names the path."""
 
 
@@ -79,17 +87,14 @@ class GtSequence:
 
 
 def _frame_stems(seq_dir: Path) -> tuple[str, ...]:
-    rgb_dir = (seq_dir / DEMO_PATHS["rgb"].format(stem="x")).parent
-    if rgb_dir.is_dir():
-        stems = sorted(p.stem for p in rgb_dir.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
-        if stems:
-            return tuple(stems)
-    pose_dir = (seq_dir / DEMO_PATHS["pose"].format(stem="x")).parent
-    return tuple(sorted(p.stem for p in pose_dir.glob("*.txt")))
+    stems = [p.stem for p in image_files(seq_dir / DEMO_PATHS["rgb_dir"])]
+    if stems:
+        return tuple(stems)
+    return tuple(sorted(p.stem for p in (seq_dir / DEMO_PATHS["pose_dir"]).glob("*.txt")))
 
 
 def _is_sequence(path: Path) -> bool:
-    return (path / DEMO_PATHS["pose"].format(stem="x")).parent.is_dir()
+    return (path / DEMO_PATHS["pose_dir"]).is_dir()
 
 
 def find_gt(gt: str | os.PathLike) -> dict[str, GtSequence]:
@@ -106,18 +111,21 @@ def find_gt(gt: str | os.PathLike) -> dict[str, GtSequence]:
     if _is_sequence(gt):
         seq_root, dirs = gt.parent, [gt]
     else:
-        seq_root = gt / GEN_SEQUENCES if (gt / GEN_SEQUENCES).is_dir() else gt
+        gen = gt / GEN_PATHS["sequences"]
+        seq_root = gen if gen.is_dir() else gt
         dirs = sorted(p for p in seq_root.iterdir() if p.is_dir() and _is_sequence(p))
     if not dirs:
-        raise EvalError(f"{gt}: no sequence in gt (expected SEQ/annotated_poses/ or {GEN_SEQUENCES}/SEQ/...)")
-    bop_root = seq_root.parent if seq_root.name == GEN_SEQUENCES and (seq_root.parent / BOP_SPLIT).is_dir() else None
+        raise EvalError(f"{gt}: no sequence in gt (expected SEQ/{DEMO_PATHS['pose_dir']}/ or "
+                        f"{GEN_PATHS['sequences']}/SEQ/...)")
+    is_gen = seq_root.name == GEN_PATHS["sequences"] and (seq_root.parent / BOP_TEST_SPLIT).is_dir()
+    bop_root = seq_root.parent if is_gen else None
     out = {}
     for d in dirs:
         stems = _frame_stems(d)
         if not stems:
             raise EvalError(f"{d}: no frames (rgb/ or annotated_poses/*.txt)")
         bop = None
-        if bop_root is not None and d.name.isdigit() and (bop_root / BOP_SPLIT / d.name).is_dir():
+        if bop_root is not None and d.name.isdigit() and (bop_root / BOP_TEST_SPLIT / d.name).is_dir():
             bop = (bop_root, int(d.name))
         out[d.name] = GtSequence(d.name, d, stems, bop)
     return out
@@ -184,64 +192,8 @@ def _method_sequences(folder: Path, seq_dirs: list[Path], names: list[str], have
 
 def model_points(obj: ObjectModel, max_points: int = MAX_MODEL_POINTS) -> np.ndarray:
     """(P, 3) the mesh's vertices in the user's mesh frame (metres), every k-th one so that P <= ~max_points."""
-    v = np.asarray(obj.mesh.vertices, np.float64) + obj.offset
+    v = obj.points_user
     return v[:: max(1, -(-len(v) // max_points))]
-
-
-def read_pred_pose(path: Path) -> np.ndarray | None:
-    """(4, 4) predicted T_cam_obj, or None when the file is missing, malformed or not finite (a failure)."""
-    try:
-        return read_pose(path)
-    except (FileNotFoundError, ValueError):
-        return None
-
-
-def read_track_states(path: Path, n: int) -> list[str] | None:
-    """(n,) tracker state per frame from a track_log.csv ("" where the log has no row), None without a log."""
-    if not path.is_file():
-        return None
-    states = [""] * n
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                i = int(row.get("frame", ""))
-            except ValueError:
-                continue
-            if 0 <= i < n:
-                states[i] = row.get("state") or ""
-    return states
-
-
-@dataclass(frozen=True)
-class ScaleRecord:
-    """A tracker's scale recovery (scale.json): the true and recovered mesh scale factors."""
-
-    true_scale: float
-    recovered_scale: float
-
-    @property
-    def rel_error(self) -> float:
-        """|recovered - true| / true."""
-        return abs(self.recovered_scale - self.true_scale) / abs(self.true_scale)
-
-
-def read_scale(path: str | os.PathLike) -> ScaleRecord | None:
-    """The scale.json beside a tracker output (keys true_scale, recovered_scale); None without the file.
-
-    Raises:
-        EvalError: not JSON, or the keys are missing or not positive finite numbers.
-    """
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
-        d = json.loads(path.read_text())
-        vals = [float(d[k]) for k in ("true_scale", "recovered_scale")]
-    except (ValueError, KeyError, TypeError) as e:
-        raise EvalError(f"{path}: expected JSON with numbers true_scale and recovered_scale ({e})") from None
-    if not all(np.isfinite(v) and v > 0 for v in vals):
-        raise EvalError(f"{path}: true_scale and recovered_scale must be positive, got {vals}")
-    return ScaleRecord(*vals)
 
 
 @dataclass
@@ -285,45 +237,47 @@ class SequenceErrors:
         return self.adds < RECALL_FRACTION * self.diameter
 
 
-def _pred_paths(gt: GtSequence, pred_dir: Path) -> list[Path]:
-    """(N,) the predicted pose file of each frame; EvalError for a file that is no frame of the sequence."""
-    pose_dir = pred_dir / PRED_POSES
-    files = {p.stem for p in pose_dir.glob("*.txt")}
+def _pred_stems(gt: GtSequence, out: TrackOutput) -> list[str]:
+    """(N,) the predicted pose file stem of each frame: the frame's own stem; outputs of older rgbtrack
+    versions name frames by index (``{i:06d}``) when the rgb frames are named otherwise. EvalError for a
+    pose file that is no frame of the sequence."""
+    files = out.pose_stems()
     index_names = [f"{i:06d}" for i in range(len(gt.stems))]
-    by_stem = list(gt.stems) != index_names and bool(files & set(gt.stems))
-    names = list(gt.stems) if by_stem else index_names
+    by_index = list(gt.stems) != index_names and not files & set(gt.stems) and bool(files)
+    names = index_names if by_index else list(gt.stems)
     extra = sorted(files - set(names))
     if extra:
-        raise EvalError(f"{pose_dir / (extra[0] + '.txt')}: no such frame in {gt.seq_dir} "
+        raise EvalError(f"{out.path('pose', stem=extra[0])}: no such frame in {gt.seq_dir} "
                         f"({len(gt.stems)} frames); is it the tracker output of another sequence?")
-    return [pose_dir / f"{n}.txt" for n in names]
+    return names
 
 
 def _bop_visibility(gt: GtSequence, n: int) -> np.ndarray | None:
     """(n,) visible fraction of the tracked object (instance 0) per frame from the BOP copy, or None."""
     if gt.bop is None:
         return None
-    ds = BopDataset(gt.bop[0], BOP_SPLIT)
+    ds = BopDataset(gt.bop[0], BOP_TEST_SPLIT)
     im_ids = ds.im_ids(gt.bop[1])
     if len(im_ids) != n:
-        raise EvalError(f"{gt.bop[0] / BOP_SPLIT / gt.name}: {len(im_ids)} frames, but {gt.seq_dir} has {n}")
+        raise EvalError(f"{gt.bop[0] / BOP_TEST_SPLIT / gt.name}: {len(im_ids)} frames, but {gt.seq_dir} has {n}")
     return np.array([ds.gt_info(gt.bop[1], i)[0].visib_fract for i in im_ids], np.float64)
 
 
-def sequence_errors(gt: GtSequence, pred_dir: str | os.PathLike, obj: ObjectModel, method: str = "",
+def sequence_errors(gt: GtSequence, pred_dir: str | os.PathLike | None, obj: ObjectModel, method: str = "",
                     pts: np.ndarray | None = None) -> SequenceErrors:
     """Per-frame ADD, ADD-S, translation and rotation errors of one tracker output against one sequence.
 
     Args:
         gt: the ground-truth sequence; frames without an annotated pose are left out.
-        pred_dir: the tracker output folder (ob_in_cam/, optional track_log.csv and scale.json).
+        pred_dir: the tracker output folder (``TrackOutput``: ob_in_cam/, optional track_log.csv and
+            scale.json); None: the method has no output for this sequence, every frame fails.
         obj: the object (its diameter; model points from it unless ``pts`` is given).
         method: name to carry along.
         pts: (P, 3) model points in the user's mesh frame, metres (default ``model_points(obj)``).
     """
-    pred_dir = Path(pred_dir)
+    out = None if pred_dir is None else TrackOutput(pred_dir)
     pts = model_points(obj) if pts is None else np.asarray(pts, np.float64)
-    paths = _pred_paths(gt, pred_dir)
+    stems = _pred_stems(gt, out) if out is not None else []
     n = len(gt.stems)
     frames, rows = [], []
     for i in range(n):
@@ -331,7 +285,7 @@ def sequence_errors(gt: GtSequence, pred_dir: str | os.PathLike, obj: ObjectMode
         if not gp.is_file():
             continue
         G = read_pose(gp)
-        T = read_pred_pose(paths[i])
+        T = out.read_pose(stems[i]) if out is not None else None
         frames.append(i)
         if T is None:
             rows.append((np.inf,) * 4)
@@ -344,12 +298,12 @@ def sequence_errors(gt: GtSequence, pred_dir: str | os.PathLike, obj: ObjectMode
     frames = np.array(frames, int)
     err = np.array(rows, np.float64).reshape(-1, 4)
     visib = _bop_visibility(gt, n)
-    states = read_track_states(pred_dir / TRACK_LOG, n)
+    states = None if out is None else out.read_states()
     return SequenceErrors(
         method=method, sequence=gt.name, frames=frames, add=err[:, 0], adds=err[:, 1], t_err=err[:, 2],
         r_err=err[:, 3], diameter=float(obj.diameter), visib=None if visib is None else visib[frames],
-        states=None if states is None else [states[i] for i in frames], scale=read_scale(pred_dir / SCALE_FILE),
-        pred_dir=pred_dir,
+        states=None if states is None else [states.get(stems[i], "") for i in frames],
+        scale=None if out is None else out.read_scale(), pred_dir=None if out is None else out.root,
     )
 
 
@@ -368,12 +322,6 @@ def occlusion_runs(visib: np.ndarray, min_run: int = FULL_OCCLUSION_MIN_FRAMES) 
                 runs.append((start, i))
             start = None
     return runs
-
-
-def occlusion_end(visib: np.ndarray, min_run: int = FULL_OCCLUSION_MIN_FRAMES) -> int | None:
-    """First frame with the object visible again after its first full occlusion; None without one."""
-    ends = [e for _, e in occlusion_runs(visib, min_run) if e < len(visib)]
-    return ends[0] if ends else None
 
 
 def frames_to_recover(ok: np.ndarray, back: int, stop: int | None = None) -> int | None:
@@ -444,8 +392,7 @@ def sequence_summary(e: SequenceErrors) -> dict:
     if rec is not None:
         out.update(rec)
     if e.scale is not None:
-        out["scale"] = {"true_scale": e.scale.true_scale, "recovered_scale": e.scale.recovered_scale,
-                        "rel_error": e.scale.rel_error}
+        out["scale"] = {**e.scale.to_json(), "true_scale": e.scale.true_scale, "rel_error": e.scale.rel_error}
     return out
 
 
@@ -502,7 +449,10 @@ def evaluate(pred: str | os.PathLike, gt: str | os.PathLike, mesh: str | os.Path
     errors = {}
     for m, seqs in methods.items():
         errors[m] = {}
-        for s, pred_dir in seqs.items():
+        for s in gts:
+            pred_dir = seqs.get(s)
+            if pred_dir is None:
+                log.warning("%s: method %r has no output for sequence %s; all its frames count as failed", pred, m, s)
             obj, pts = object_of(gts[s])
             errors[m][s] = sequence_errors(gts[s], pred_dir, obj, method=m, pts=pts)
     return Evaluation(gt=gts, errors=errors)

@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import torch
 
-from rgbtrack.data.mesh import ObjectModel
+from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
-from rgbtrack.infer.predictors import PoseRefiner, PoseScorer, refine_step
 from rgbtrack.models.bundle import BundleError, load_bundle
+from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 
 
 @dataclass
@@ -99,17 +99,15 @@ class PoseEstimator:
     T_cam_obj of the centred mesh, (N, 4, 4) float64.
     """
 
-    def __init__(self, refiner: PoseRefiner, scorer: PoseScorer, renderer, objects: list[ObjectModel],
+    def __init__(self, refiner: PoseRefiner, scorer: PoseScorer, objects: list[ObjectModel],
                  silhouette_size: int = 128, provenance: dict | None = None):
-        self.refiner_net, self.scorer_net = refiner, scorer
-        self.renderer = renderer
+        if refiner.renderer is not scorer.renderer:
+            raise ValueError("the refiner and the scorer must share one renderer")
+        self.refiner, self.scorer = refiner, scorer
+        self.renderer = refiner.renderer
         self.objects = list(objects)
         self.silhouette_size = silhouette_size
         self.provenance = provenance or {}
-        self._refiners = [PoseRefiner(refiner.model, renderer, i, o.radius, refiner.inputs, refiner.device,
-                                      refiner.batch_size) for i, o in enumerate(self.objects)]
-        self._scorers = [PoseScorer(scorer.model, renderer, i, o.radius, scorer.inputs, scorer.device)
-                         for i, o in enumerate(self.objects)]
 
     @classmethod
     def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
@@ -143,13 +141,13 @@ class PoseEstimator:
                 return build_net(e.kind, e.net).eval().to(device)
             return e.build().to(device)
 
-        ref = PoseRefiner(net("refiner"), r, 0, 1.0, entries["refiner"].inputs, device, batch_size)
-        sco = PoseScorer(net("scorer"), r, 0, 1.0, entries["scorer"].inputs, device)
-        return cls(ref, sco, r, objects, provenance={"bundle": str(bundle), "untrained": untrained})
+        ref = PoseRefiner(net("refiner"), r, entries["refiner"].inputs, device, batch_size)
+        sco = PoseScorer(net("scorer"), r, entries["scorer"].inputs, device)
+        return cls(ref, sco, objects, provenance={"bundle": str(bundle), "untrained": untrained})
 
-    @property
-    def needs_depth(self) -> bool:
-        return bool(self.refiner_net.inputs["depth_input"] or self.scorer_net.inputs["depth_input"])
+    def target(self, obs: Observation, obj: int, T: np.ndarray) -> CropTarget:
+        """Hypotheses T (N, 4, 4) of object ``obj`` in ``obs``, as the networks take them."""
+        return CropTarget(obs.rgb, obs.K, obs.depth, obj, self.objects[obj].radius, T)
 
     def refine(self, obs: Observation, obj: int, T: np.ndarray, iterations: int) -> np.ndarray:
         """Refine hypotheses T (N, 4, 4) of object ``obj`` ``iterations`` times -> (N, 4, 4)."""
@@ -157,23 +155,12 @@ class PoseEstimator:
 
     def refine_many(self, jobs: list[tuple[Observation, int, np.ndarray]], iterations: int,
                     observed_xyz: bool | None = None) -> list[np.ndarray]:
-        """Refine several objects' hypotheses together: each network call mixes the jobs' crops.
-        observed_xyz: see ``PoseRefiner.crop_inputs``."""
-        Ts = [np.asarray(T, np.float64).reshape(-1, 4, 4).copy() for _, _, T in jobs]
-        for _ in range(iterations):
-            A, B, radius = [], [], []
-            for (obs, obj, _), T in zip(jobs, Ts, strict=True):
-                a, b, _ = self._refiners[obj].crop_inputs(obs.rgb, obs.depth, obs.K, T, observed_xyz)
-                A.append(a)
-                B.append(b)
-                radius.append(torch.full((len(T),), self.objects[obj].radius))
-            T_all = refine_step(self.refiner_net, torch.cat(A), torch.cat(B), np.concatenate(Ts), torch.cat(radius))
-            Ts = np.split(T_all, np.cumsum([len(T) for T in Ts])[:-1])
-        return Ts
+        """Refine several objects' hypotheses together (``PoseRefiner.refine``)."""
+        return self.refiner.refine([self.target(*j) for j in jobs], iterations, observed_xyz)
 
     def score(self, obs: Observation, obj: int, T: np.ndarray) -> np.ndarray:
         """Scores (N,) of hypotheses T (N, 4, 4), compared as one group; higher is better."""
-        return self._scorers[obj].score(obs.rgb, obs.K, T, depth=obs.depth)
+        return self.scorer.score(self.target(obs, obj, T))
 
     def silhouettes(self, obs: Observation, obj: int, T: np.ndarray) -> Silhouettes:
         """Render object ``obj`` at poses T (N, 4, 4) into windows around them (cheaper than full frames)."""

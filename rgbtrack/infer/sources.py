@@ -2,42 +2,56 @@
 
 Either way the tracker gets only what it may see: the RGB frames (and depth if present, used only in the
 "+ depth" mode), K, the mesh and the FIRST frame's mask. Ground truth of later frames is never opened.
+Frames keep their file names: a frame's stem is its id in every output (``ob_in_cam/<stem>.txt``, the
+BOP results' im_id).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from rgbtrack.data.bop import BOP_PATHS, MM_PER_M, BopDataset, _read_image_bop
-from rgbtrack.data.demo_layout import DEMO_PATHS, DemoSequence
+from rgbtrack.data.bop import BopDataset, read_image_bop
+from rgbtrack.data.demo_layout import DemoSequence
 from rgbtrack.data.io import read_image
+from rgbtrack.data.layouts import BOP_PATHS, DEMO_PATHS, MM_PER_M, frame_stem
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import Intrinsics
+
+
+class InputError(RgbtrackError):
+    """A sequence that cannot be tracked as given; the message names the file."""
 
 
 @dataclass
 class TrackInput:
     """A sequence to track.
 
-    name: for logs; K: (3, 3); frame_ids: (N,) image ids (BOP im_id, or the frame index); first_mask:
+    name: for logs; K: (3, 3); stems: (N,) the frames' file stems, their ids in every output; first_mask:
     (H, W) bool; mesh_path and units: the object mesh; scene_id / obj_id: for the BOP results CSV.
+    ``rgb(i)`` raises ValueError naming the file for a frame that cannot be decoded.
     """
 
     name: str
     K: np.ndarray
-    frame_ids: list[int]
+    stems: list[str]
     first_mask: np.ndarray
     mesh_path: Path
     units: str
     scene_id: int
     obj_id: int
-    _rgb: callable
-    _depth: callable
+    _rgb: Callable[[int], np.ndarray]
+    _depth: Callable[[int], np.ndarray | None]
 
     def __len__(self) -> int:
-        return len(self.frame_ids)
+        return len(self.stems)
+
+    def im_id(self, i: int) -> int:
+        """The BOP results' im_id of frame i: its stem when numeric, else its index."""
+        return int(self.stems[i]) if self.stems[i].isdigit() else i
 
     def rgb(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8 of the i-th frame."""
@@ -53,35 +67,39 @@ def _check_K(K: np.ndarray, rgb: np.ndarray, path: Path) -> np.ndarray:
     try:
         Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=rgb.shape[1], height=rgb.shape[0])
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise InputError(f"{path}: {e}") from None
     return K
 
 
 def _check_mask(mask: np.ndarray, rgb: np.ndarray, path: Path) -> np.ndarray:
     if mask.shape[:2] != rgb.shape[:2]:
-        raise ValueError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but the frames are "
+        raise InputError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but the frames are "
                          f"{rgb.shape[1]}x{rgb.shape[0]}")
     mask = mask > 0 if mask.ndim == 2 else np.any(mask > 0, axis=2)
     if not mask.any():
-        raise ValueError(f"{path}: the first-frame mask is empty")
+        raise InputError(f"{path}: the first-frame mask is empty")
     return mask
 
 
 def open_demo(seq_dir: Path, units: str, mesh: str | None = None) -> TrackInput:
-    """A FoundationPose demo folder: rgb/*.png, masks/<first>.png, cam_K.txt, mesh/*.obj, optional depth/."""
+    """A FoundationPose demo folder: rgb/*, masks/<first stem>.png, cam_K.txt, mesh/*.obj, optional depth/."""
     seq = DemoSequence(seq_dir)
-    first = seq.rgb_paths[0].stem
+    first = seq.stems[0]
     mask_path = seq_dir / DEMO_PATHS["mask"].format(stem=first)
     if not mask_path.is_file():
-        raise FileNotFoundError(f"{mask_path}: first-frame mask missing (masks/{first}.png)")
+        raise InputError(f"{mask_path}: first-frame mask missing ({DEMO_PATHS['mask'].format(stem=first)})")
     mesh_path = Path(mesh) if mesh else seq.mesh_path
     if mesh_path is None:
-        raise FileNotFoundError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
-    rgb0 = seq.rgb(0)
-    first_mask = _check_mask(read_image(mask_path), rgb0, mask_path)
+        raise InputError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
+    try:
+        rgb0 = seq.rgb(0)
+        mask0 = read_image(mask_path)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    first_mask = _check_mask(mask0, rgb0, mask_path)
     K = _check_K(seq.K, rgb0, seq_dir / DEMO_PATHS["cam_K"])
-    return TrackInput(name=seq_dir.name, K=K, frame_ids=list(range(len(seq))), first_mask=first_mask,
-                      mesh_path=mesh_path, units=units, scene_id=0, obj_id=1, _rgb=seq.rgb, _depth=seq.depth)
+    return TrackInput(name=seq_dir.name, K=K, stems=seq.stems, first_mask=first_mask, mesh_path=mesh_path,
+                      units=units, scene_id=0, obj_id=1, _rgb=seq.rgb, _depth=seq.depth)
 
 
 def open_bop_scene(scene_path: Path, obj_id: int, mesh: str | None = None) -> TrackInput:
@@ -93,35 +111,36 @@ def open_bop_scene(scene_path: Path, obj_id: int, mesh: str | None = None) -> Tr
     first = im_ids[0]
     gt_ids = [k for k, g in enumerate(ds.gt(scene_id, first)) if g.obj_id == obj_id]
     if not gt_ids:
-        raise ValueError(f"{scene_path}: object {obj_id} is not in the first frame")
+        raise InputError(f"{scene_path}: object {obj_id} is not in the first frame")
     mask_path = scene_path / BOP_PATHS["mask_visib"].format(im_id=first, gt_id=gt_ids[0])
-    rgb0 = _read_image_bop(ds.rgb_path(scene_id, first))
-    first_mask = _check_mask(_read_image_bop(mask_path), rgb0, mask_path)
+    rgb0 = read_image_bop(ds.rgb_path(scene_id, first))
+    first_mask = _check_mask(read_image_bop(mask_path), rgb0, mask_path)
 
     def rgb(i):
-        return _read_image_bop(ds.rgb_path(scene_id, im_ids[i]))[..., :3]
+        return read_image(ds.rgb_path(scene_id, im_ids[i]))[..., :3]
 
     def depth(i):
         p = scene_path / BOP_PATHS["depth"].format(im_id=im_ids[i])
         if not p.is_file():
             return None
         scale = ds.camera(scene_id, im_ids[i]).depth_scale
-        return _read_image_bop(p).astype(np.float32) * np.float32(scale / MM_PER_M)
+        return read_image_bop(p).astype(np.float32) * np.float32(scale / MM_PER_M)
 
     return TrackInput(name=f"{scene_path.parent.name}/{scene_path.name}", K=ds.camera(scene_id, first).K,
-                      frame_ids=im_ids, first_mask=first_mask, mesh_path=Path(mesh) if mesh else ds.model_path(obj_id),
+                      stems=[frame_stem(i) for i in im_ids], first_mask=first_mask,
+                      mesh_path=Path(mesh) if mesh else ds.model_path(obj_id),
                       units="mm" if not mesh else "auto", scene_id=scene_id, obj_id=obj_id, _rgb=rgb, _depth=depth)
 
 
 def open_input(path: str | Path, units: str = "auto", obj_id: int = 1, mesh: str | None = None) -> TrackInput:
-    """A demo folder (has cam_K.txt) or a BOP scene (has scene_camera.json); FileNotFoundError otherwise."""
+    """A demo folder (has cam_K.txt) or a BOP scene (has scene_camera.json); InputError otherwise."""
     path = Path(path)
     if not path.is_dir():
-        raise FileNotFoundError(f"{path}: sequence folder not found")
+        raise InputError(f"{path}: sequence folder not found")
     if (path / BOP_PATHS["scene_camera"]).is_file():
         return open_bop_scene(path, obj_id, mesh)
-    if (path / DEMO_PATHS["cam_K"]).is_file() or (path / "rgb").is_dir():
+    if (path / DEMO_PATHS["cam_K"]).is_file() or (path / DEMO_PATHS["rgb_dir"]).is_dir():
         if not (path / DEMO_PATHS["cam_K"]).is_file():
-            raise FileNotFoundError(f"{path / DEMO_PATHS['cam_K']}: intrinsics missing")
+            raise InputError(f"{path / DEMO_PATHS['cam_K']}: intrinsics missing")
         return open_demo(path, units, mesh)
-    raise FileNotFoundError(f"{path}: neither a demo folder (rgb/, cam_K.txt) nor a BOP scene (scene_camera.json)")
+    raise InputError(f"{path}: neither a demo folder (rgb/, cam_K.txt) nor a BOP scene (scene_camera.json)")

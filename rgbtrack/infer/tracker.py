@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rgbtrack.data.mesh import ObjectModel
+from rgbtrack.data.objects import ObjectModel
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.se3 import inv_T, make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
@@ -136,7 +137,7 @@ class Tracker:
     def _obs(self, rgb, mask=None, depth=None) -> Observation:
         obs = Observation(rgb, self.K, mask=mask, depth=depth, source=f"frame {self.frame}")
         if obs.hw != self.hw:
-            raise ValueError(f"frame {self.frame}: image is {obs.hw[1]}x{obs.hw[0]} but the tracker was set up "
+            raise RgbtrackError(f"frame {self.frame}: image is {obs.hw[1]}x{obs.hw[0]} but the tracker was set up "
                              f"for {self.hw[1]}x{self.hw[0]} (intrinsics of another resolution?)")
         return obs
 
@@ -167,6 +168,31 @@ class Tracker:
     def track(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> FrameResult:
         """The pose in the next frame (register first)."""
         return track_all([self], rgb, depth)[0]
+
+    def skip(self) -> FrameResult:
+        """A frame without a usable image (a file that cannot be decoded): nothing is observed, as in a
+        blank frame, so the loss tests see an empty mask and the filter's prediction is reported."""
+        if not self.registered:
+            raise RuntimeError("skip() before register(): the first frame needs a mask")
+        timer, t = _Timer(), time.perf_counter()
+        T_pred = self.kf.predict()
+        check, state = None, self.sm.state
+        if self.settings.recovery:
+            check = check_frame(0, None, None, None, self.th)
+            state = self.sm.after_track(check) if state == TrackState.TRACKING else self.sm.when_lost(check)
+            self.last_mask = None
+        self._coast(T_pred)
+        self.T = T_pred
+        self.frame += 1
+        timer("filter", t)
+        return self._result(T_pred, state, predicted=True, check=check, times=timer.times)
+
+    def _coast(self, T_pred: np.ndarray) -> None:
+        """One more frame reported from the filter alone."""
+        self._coasting += 1
+        if self._coasting >= self.settings.max_coast_frames:
+            # Constant velocity is a guess that gets worse every frame: stop extrapolating.
+            self.kf.reset(T_pred)
 
     def _begin(self, obs: Observation, timer: _Timer):
         """Predict, run the 2D tracker; -> (start pose of the refinement or None, prediction, mask stats)."""
@@ -266,10 +292,7 @@ class Tracker:
                 T_out, predicted = T_rec, False
                 self.kf.reset(T_rec)
         if predicted:
-            self._coasting += 1
-            if self._coasting >= self.settings.max_coast_frames:
-                # Constant velocity is a guess that gets worse every frame: stop extrapolating.
-                self.kf.reset(T_pred)
+            self._coast(T_pred)
         else:
             self._coasting = 0
         self.T = T_out

@@ -16,13 +16,17 @@ from pathlib import Path
 import torch
 
 from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.errors import RgbtrackError
 
 BUNDLE_FORMAT = "rgbtrack-bundle"
 BUNDLE_VERSION = 1
 KINDS = ("refiner", "scorer")
 
 
-class BundleError(ValueError):
+BUNDLE_FILE = "bundle.pt"  # what a training run writes into its folder
+
+
+class BundleError(RgbtrackError):
     """A bundle file is missing, corrupt, truncated or does not match what was asked for."""
 
 
@@ -95,14 +99,22 @@ def save_bundle(path: str | Path, entries: dict[str, ModelEntry]) -> Path:
     return write_bytes_atomic(path, buf.getvalue())
 
 
+def bundle_path(path: str | Path) -> Path:
+    """A bundle file, or a training run folder's bundle.pt."""
+    path = Path(path)
+    return path / BUNDLE_FILE if path.is_dir() else path
+
+
 def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, ModelEntry]:
-    """Read and check a bundle: ``{kind: ModelEntry}``, with every kind in ``require`` present.
+    """Read and check a bundle (a file, or a training run folder): ``{kind: ModelEntry}``, with every kind in
+    ``require`` present.
 
     Raises BundleError (one line naming the file) for a missing, truncated, corrupt or mismatched file.
     """
-    path = Path(path)
+    run_dir = Path(path) if Path(path).is_dir() else None
+    path = bundle_path(path)
     if not path.is_file():
-        raise BundleError(f"{path}: bundle not found")
+        raise BundleError(f"{path}: bundle not found" + (" (the run has not finished?)" if run_dir else ""))
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as e:
@@ -128,5 +140,7 @@ def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, Mo
     missing = [k for k in require if k not in entries]
     if missing:
         have = ", ".join(entries) or "nothing"
-        raise BundleError(f"{path}: bundle has no {' and no '.join(missing)} network (it holds {have})")
+        hint = ("; join a refiner run and a scorer run with python -m rgbtrack.export refiner=RUNDIR scorer=RUNDIR "
+                "out=FILE" if run_dir is not None or len(entries) == 1 else "")
+        raise BundleError(f"{path}: bundle has no {' and no '.join(missing)} network (it holds {have}){hint}")
     return entries

@@ -19,8 +19,8 @@ import torch
 from torch import nn
 
 from rgbtrack.geometry.se3 import (
-    check_shape,
     axis_angle_to_matrix,
+    check_shape,
     make_T,
     matrix_to_axis_angle,
     rotation_6d_to_matrix,

@@ -1,6 +1,7 @@
 """Rendering: one interface (``Renderer``), two backends (MuJoCo's renderer and pyrender), both on EGL."""
 
 import rgbtrack.render.egl  # noqa: F401  (must run before pyrender or mujoco are imported)
+from rgbtrack.errors import ConfigError
 from rgbtrack.render.base import Renderer, default_lights, gl_frustum, gl_projection
 from rgbtrack.render.types import Light, RenderOutput, SceneState
 
@@ -17,7 +18,7 @@ def make_renderer(backend: str = "mujoco", **kwargs) -> Renderer:
         from rgbtrack.render.pyrender_backend import PyrenderRenderer
 
         return PyrenderRenderer(**kwargs)
-    raise ValueError(f"unknown renderer backend {backend!r} (use one of {', '.join(BACKENDS)})")
+    raise ConfigError(f"renderer: unknown backend {backend!r} (use renderer={' or renderer='.join(BACKENDS)})")
 
 
 __all__ = [

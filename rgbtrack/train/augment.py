@@ -13,19 +13,21 @@ import torch
 
 @dataclass(frozen=True)
 class AugmentSpec:
-    """Probabilities and ranges of each augmentation; colour factors are drawn in [1 - x, 1 + x]."""
+    """Probabilities and ranges of each augmentation; colour factors are drawn in [1 - x, 1 + x].
 
-    p_color: float = 0.8
-    brightness: float = 0.3
-    contrast: float = 0.3
-    saturation: float = 0.3
-    p_blur: float = 0.3
-    blur_sigma: tuple[float, float] = (0.3, 1.5)
-    p_noise: float = 0.5
-    noise_std: float = 0.03
-    p_patches: float = 0.4
-    max_patches: int = 3
-    patch_frac: tuple[float, float] = (0.1, 0.35)
+    The values live in the ``augment`` node of conf/train.yaml (``rgbtrack.config.build``)."""
+
+    p_color: float
+    brightness: float
+    contrast: float
+    saturation: float
+    p_blur: float
+    blur_sigma: tuple[float, float]
+    p_noise: float
+    noise_std: float
+    p_patches: float
+    max_patches: int
+    patch_frac: tuple[float, float]
 
 
 def _uniform(n: int, lo: float, hi: float, g: torch.Generator) -> torch.Tensor:

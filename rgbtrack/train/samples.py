@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -19,17 +18,17 @@ from tqdm import tqdm
 
 from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
-from rgbtrack.data.mesh import ObjectModel, load_object
-from rgbtrack.data.synth.job import MANIFEST
-from rgbtrack.geometry.symmetry import symmetries_from_models_info
-from rgbtrack.infer.crops import crop_pairs
+from rgbtrack.data.objects import ObjectSet, load_dataset_objects
+from rgbtrack.errors import RgbtrackError
+from rgbtrack.models.crops import crop_pairs
 from rgbtrack.train.perturb import closest_symmetric, perturb_poses, random_rotations, symmetric_rotation_error
 
 CACHE_DIR = "rgbtrack_cache"
-CACHE_VERSION = 1
+# 2: targets in the centred mesh frame, symmetries in metres, the renderer in the key
+CACHE_VERSION = 2
 
 
-class TrainDataError(ValueError):
+class TrainDataError(RgbtrackError):
     """The training data folder is missing, empty or inconsistent."""
 
 
@@ -55,17 +54,28 @@ class HypothesisSpec:
     item is a group: n_pos positives within pos_rot_max_deg (< positive_deg), n_near negatives
     between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond that; all share
     the translation noise trans_max, so rotation is what tells them apart.
+
+    Every value comes from the model's YAML (``model.hypotheses`` of conf/model/refiner.yaml or scorer.yaml,
+    built with ``rgbtrack.config.build``); a field left None does not apply to that kind of item.
     """
 
-    group_size: int = 1
-    trans_max: tuple[float, float, float] = (0.02, 0.02, 0.05)
-    rot_max_deg: float = 20.0
-    trans_scale_p: float = 0.0
-    n_pos: int = 1
-    n_near: int = 2
-    pos_rot_max_deg: float = 8.0
-    near_rot_max_deg: float = 45.0
-    positive_deg: float = 10.0
+    group_size: int
+    trans_max: tuple[float, float, float]
+    rot_max_deg: float | None = None
+    trans_scale_p: float | None = None
+    n_pos: int | None = None
+    n_near: int | None = None
+    pos_rot_max_deg: float | None = None
+    near_rot_max_deg: float | None = None
+    positive_deg: float | None = None
+
+    def __post_init__(self):
+        need = ("rot_max_deg", "trans_scale_p") if self.group_size == 1 else (
+            "n_pos", "n_near", "pos_rot_max_deg", "near_rot_max_deg", "positive_deg")
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            kind = "refiner items (group_size 1)" if self.group_size == 1 else "scorer groups"
+            raise ValueError(f"{', '.join(missing)}: needed by {kind}")
 
 
 def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: HypothesisSpec) -> np.ndarray:
@@ -89,26 +99,6 @@ def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: Hypothes
 
 
 # ---- the data folder ---------------------------------------------------------------------------------------
-
-
-def load_dataset_objects(data_dir: Path) -> dict[int, ObjectModel]:
-    """{obj_id: object} of a gen_data folder: the original meshes named in its manifest (textures kept),
-    else the BOP models (vertex colours, mm)."""
-    ds = BopDataset(data_dir)
-    manifest = data_dir / MANIFEST
-    objects: dict[int, ObjectModel] = {}
-    if manifest.is_file():
-        fp = json.loads(manifest.read_text())
-        for i, path in enumerate(fp.get("objects", [])):
-            if Path(path).is_file():
-                objects[i + 1] = load_object(path, units=fp.get("units", "auto"))
-    for obj_id in ds.models_info():
-        if obj_id not in objects:
-            path = ds.model_path(obj_id)
-            warnings.warn(f"{path}: original mesh not found, training renders the BOP model (vertex colours)",
-                          stacklevel=2)
-            objects[obj_id] = load_object(path, units="mm")
-    return objects
 
 
 def list_instances(ds: BopDataset, scene_ids: list[int], obj_ids: list[int] | None, min_visib: float) -> list[Instance]:
@@ -147,6 +137,8 @@ class CacheSpec:
     crop_ratio: float
     hypotheses: HypothesisSpec
     seed: int
+    renderer: str
+    renderer_args: tuple = ()
     with_depth: bool = False
     chunk_instances: int = 256
 
@@ -155,32 +147,30 @@ class CacheSpec:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def object_symmetries(ds: BopDataset) -> dict[int, np.ndarray]:
-    """{obj_id: (S, 4, 4) symmetry transforms} of every object in the dataset's models_info."""
-    return {obj_id: symmetries_from_models_info(info) for obj_id, info in ds.models_info().items()}
+def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
+    """One training item (cache row) of an instance: hypotheses drawn, crop pairs rendered and warped.
 
-
-def render_item(renderer, objects, syms, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
-    """One training item (cache row) of an instance: hypotheses drawn, crop pairs rendered and warped."""
-    gt = frame.gts[inst.gt_id]
+    Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset)."""
     obj = objects[inst.obj_id]
-    T_hyp = sample_hypotheses(gt.T_cam_obj, rng, spec.hypotheses)
+    T_gt = obj.to_centred(frame.gts[inst.gt_id].T_cam_obj)
+    T_hyp = sample_hypotheses(T_gt, rng, spec.hypotheses)
     depth = frame.depth if spec.with_depth else None
-    pairs = crop_pairs(renderer, inst.obj_id - 1, frame.rgb, depth, frame.camera.K, T_hyp, obj.radius,
+    pairs = crop_pairs(renderer, objects.index(inst.obj_id), frame.rgb, depth, frame.camera.K, T_hyp, obj.radius,
                        spec.crop_ratio, spec.crop_size)
-    rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], gt.T_cam_obj[:3, :3], syms)
+    rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], T_gt[:3, :3], obj.symmetries)
     return {
         "rgb_A": pairs.rgb_A, "depth_A": pairs.depth_A.astype(np.float16),
         "rgb_B": pairs.rgb_B, "depth_B": pairs.depth_B.astype(np.float16) if spec.with_depth else None,
         "K_crop": pairs.K_crop, "T_hyp": T_hyp.astype(np.float32),
-        "T_gt": closest_symmetric(gt.T_cam_obj, T_hyp, syms).astype(np.float32),
+        "T_gt": closest_symmetric(T_gt, T_hyp, obj.symmetries).astype(np.float32),
         "radius": np.float32(obj.radius), "obj_id": np.int32(inst.obj_id),
-        "label": rot_err < np.deg2rad(spec.hypotheses.positive_deg),
+        # the scorer's positives; refiner items have no label
+        "label": rot_err < np.deg2rad(spec.hypotheses.positive_deg or 0.0),
         "ids": np.array([inst.scene_id, inst.im_id, inst.gt_id], np.int32),
     }
 
 
-def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco", progress: bool = True) -> Path:
+def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
     """Render the cache of ``spec`` under ``data_dir/rgbtrack_cache/<hash>`` unless it is complete; returns it.
 
     Each chunk of instances is one .npz written atomically and seeded by (seed, chunk), so a rerun after
@@ -199,9 +189,8 @@ def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco
     if not instances:
         raise TrainDataError(f"{data_dir}: no instance of objects {spec.obj_ids} with visib_fract >= {spec.min_visib}")
     objects = load_dataset_objects(data_dir)
-    renderer = make_renderer(renderer_backend)
-    renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
-    syms = object_symmetries(ds)
+    renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))
+    renderer.set_meshes(objects.meshes)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)
     todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
@@ -211,7 +200,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, renderer_backend: str = "mujoco
         items = []
         for inst in chunks[c]:
             frame = ds.read_frame(inst.scene_id, inst.im_id)
-            items += [render_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng)
+            items += [render_item(renderer, objects, frame, inst, spec, rng)
                       for _ in range(spec.per_instance)]
             bar.update(1)
         arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}

@@ -12,15 +12,15 @@ import numpy as np
 import torch
 
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.mesh import ObjectModel
-from rgbtrack.eval.pose_error import adds
-from rgbtrack.infer.predictors import PoseRefiner, PoseScorer
+from rgbtrack.data.objects import ObjectSet
+from rgbtrack.geometry.pose_error import adds
 from rgbtrack.models.inputs import pair_inputs
+from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.refiner import decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
 from rgbtrack.train.losses import pairwise_hinge, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
-from rgbtrack.train.samples import HypothesisSpec, Instance, object_symmetries, sample_hypotheses
+from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
 
 
 @dataclass
@@ -63,33 +63,42 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
 
 @dataclass
 class ValFrame:
-    """A held-out frame and one object instance in it (its visible mask too), loaded once for validation."""
+    """A held-out frame and one object instance in it (its visible mask too), loaded once for validation.
+
+    T_gt (4, 4) is the pose of the centred mesh; symmetries (S, 4, 4) and points (P, 3) are of the centred
+    mesh too; mesh_id indexes the renderer's meshes (``ObjectSet.index``), radius is in metres."""
 
     rgb: np.ndarray
     depth: np.ndarray
     K: np.ndarray
     T_gt: np.ndarray
     obj_id: int
+    mesh_id: int
+    radius: float
     symmetries: np.ndarray
     points: np.ndarray
     mask: np.ndarray
 
+    def target(self, T: np.ndarray, depth: bool = True) -> CropTarget:
+        """Hypotheses T (N, 4, 4) of this instance, as the networks take them (observed depth if ``depth``)."""
+        return CropTarget(self.rgb, self.K, self.depth if depth else None, self.mesh_id, self.radius, T)
 
-def load_val_frames(ds: BopDataset, instances: list[Instance], objects: dict[int, ObjectModel], n: int,
+
+def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSet, n: int,
                     max_points: int = 1000) -> list[ValFrame]:
     """Up to n instances spread evenly over the held-out scenes."""
     pick = np.unique(np.linspace(0, len(instances) - 1, min(n, len(instances))).round().astype(int))
-    syms = object_symmetries(ds)
     frames = []
     for i in pick:
         inst = instances[i]
         f = ds.read_frame(inst.scene_id, inst.im_id)
-        verts = np.asarray(objects[inst.obj_id].mesh.vertices)
+        obj = objects[inst.obj_id]
+        verts = np.asarray(obj.mesh.vertices)
         step = max(1, len(verts) // max_points)
         frames.append(ValFrame(
-            rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=f.gts[inst.gt_id].T_cam_obj, obj_id=inst.obj_id,
-            symmetries=syms[inst.obj_id], points=verts[::step],
-            mask=f.masks_visib[inst.gt_id],
+            rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=obj.to_centred(f.gts[inst.gt_id].T_cam_obj),
+            obj_id=inst.obj_id, mesh_id=objects.index(inst.obj_id), radius=obj.radius,
+            symmetries=obj.symmetries, points=verts[::step], mask=f.masks_visib[inst.gt_id],
         ))
     return frames
 
@@ -126,11 +135,11 @@ class RefinerTask:
         """The fixed perturbed start poses, then the poses after each of k refine iterations -> (k+1, N, 4, 4)."""
         T0 = self.start_poses(frames, seed)
         poses = np.zeros((self.val_iterations + 1, len(frames), 4, 4))
+        ref = PoseRefiner(model, renderer, self.inputs, device)
         for j, (f, T) in enumerate(zip(frames, T0, strict=True)):
-            ref = PoseRefiner(model, renderer, f.obj_id - 1, objects[f.obj_id].radius, self.inputs, device)
             for it in range(self.val_iterations + 1):
                 if it:
-                    T = ref.refine(f.rgb, f.K, T[None], 1, depth=f.depth)[0]
+                    T = ref.refine([f.target(T[None])], 1)[0][0]
                 poses[it, j] = T
         return poses
 
@@ -154,12 +163,12 @@ class RefinerTask:
         """Image grid (H, W, 3) uint8: per row, the observed crop, then the render at the start pose and
         after k iterations blended over it (all in the start pose's window)."""
         rows = []
+        ref = PoseRefiner(model, renderer, self.inputs, device)
         for f, T0 in list(zip(frames, self.start_poses(frames, seed), strict=True))[:n]:
-            ref = PoseRefiner(model, renderer, f.obj_id - 1, objects[f.obj_id].radius, self.inputs, device)
-            Tk = ref.refine(f.rgb, f.K, T0[None], self.val_iterations, depth=f.depth)[0]
-            _, _, pairs = ref.crop_inputs(f.rgb, None, f.K, T0[None])
+            Tk = ref.refine([f.target(T0[None])], self.val_iterations)[0][0]
+            _, _, pairs = ref.crop_inputs(f.target(T0[None], depth=False))
             S = self.inputs["crop_size"]
-            after = renderer.render_poses(f.obj_id - 1, Tk[None], pairs.K_crop, S, S)
+            after = renderer.render_poses(f.mesh_id, Tk[None], pairs.K_crop, S, S)
             obs = pairs.rgb_B[0].astype(np.float32)
             rows.append(np.concatenate([obs, _blend(obs, pairs.rgb_A[0], pairs.depth_A[0]),
                                         _blend(obs, after.rgb[0], after.depth[0])], 1))
@@ -209,11 +218,10 @@ class ScorerTask:
         """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth."""
         rng = np.random.default_rng([seed, 104729])
         ok_rot, ok_both = [], []
+        scorer = PoseScorer(model, renderer, self.inputs, device)
         for f in frames:
-            obj = objects[f.obj_id]
             T = sample_hypotheses(f.T_gt, rng, self.hypotheses)
-            scorer = PoseScorer(model, renderer, f.obj_id - 1, obj.radius, self.inputs, device)
-            best = T[int(np.argmax(scorer.score(f.rgb, f.K, T, depth=f.depth)))]
+            best = T[int(np.argmax(scorer.score(f.target(T))))]
             _, r, t = pose_errors(best, f)
             ok_rot.append(r < self.hypotheses.positive_deg)
             ok_both.append(r < self.hypotheses.positive_deg and t < 10.0)

@@ -11,14 +11,12 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.data.bop import (
-    BOP_PATHS,
     BopDataset,
     BopFormatError,
     BopSceneWriter,
     CameraInfo,
     GTInfo,
     GTPose,
-    models_info_from_mesh,
     scene_dir,
     write_models,
 )
@@ -30,6 +28,8 @@ from rgbtrack.data.io import (
     write_image_atomic,
     write_json_atomic,
 )
+from rgbtrack.data.layouts import BOP_PATHS
+from rgbtrack.data.objects import models_info_from_mesh
 
 H, W = 48, 64
 K = np.array([[80.0, 0.0, 31.5], [0.0, 82.0, 23.5], [0.0, 0.0, 1.0]])

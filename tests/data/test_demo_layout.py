@@ -6,17 +6,9 @@ import trimesh
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from rgbtrack.data.demo_layout import (
-    DEMO_PATHS,
-    DemoSequence,
-    read_cam_K,
-    read_pose,
-    write_cam_K,
-    write_demo_frame,
-    write_demo_mesh,
-    write_pose,
-)
+from rgbtrack.data.demo_layout import DemoSequence, write_demo_frame, write_demo_mesh
 from rgbtrack.data.io import write_image_atomic
+from rgbtrack.data.layouts import DEMO_PATHS, read_cam_K, read_pose, write_cam_K, write_pose
 
 H, W = 24, 32
 K = np.array([[500.123456789, 0.0, 15.5], [0.0, 501.0, 11.5], [0.0, 0.0, 1.0]])
@@ -86,7 +78,7 @@ def test_timestamp_named_frames(tmp_path):
     """Original YCBInEOAT sequences name frames by timestamp: masks and poses match by file stem."""
     seq = tmp_path / "seq"
     stem = "1581120424100262102"
-    write_image_atomic(seq / DEMO_PATHS["rgb"].format(stem=stem), np.zeros((H, W, 3), np.uint8))
+    write_image_atomic(seq / DEMO_PATHS["rgb_dir"] / f"{stem}.png", np.zeros((H, W, 3), np.uint8))
     colour_mask = np.zeros((H, W, 3), np.uint8)
     colour_mask[3:6, 4:9, 1] = 255
     write_image_atomic(seq / DEMO_PATHS["mask"].format(stem=stem), colour_mask)
@@ -97,10 +89,10 @@ def test_timestamp_named_frames(tmp_path):
 
 def test_errors_name_the_file(tmp_path):
     seq = tmp_path / "seq"
-    with pytest.raises(FileNotFoundError, match="rgb: folder missing"):
+    with pytest.raises(FileNotFoundError, match="seq/rgb: rgb folder missing"):
         DemoSequence(seq)
     (seq / "rgb").mkdir(parents=True)
-    with pytest.raises(FileNotFoundError, match="rgb: no .png/.jpg frames"):
+    with pytest.raises(FileNotFoundError, match="seq/rgb: no image frames"):
         DemoSequence(seq)
     write_demo_frame(seq, 0, np.zeros((H, W, 3), np.uint8))
     with pytest.raises(FileNotFoundError, match="cam_K.txt: no such file"):

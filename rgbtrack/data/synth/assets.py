@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from rgbtrack.data.mesh import ObjectModel, mesh_diameter
+from rgbtrack.data.objects import ObjectModel, mesh_diameter
 from rgbtrack.data.synth.textures import procedural_texture
 
 

@@ -20,25 +20,24 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rgbtrack.data.bop import BOP_PATHS, BopSceneWriter, CameraInfo, GTPose, scene_dir, write_models
-from rgbtrack.data.demo_layout import write_cam_K, write_demo_frame, write_demo_mesh
+from rgbtrack.data.bop import BopSceneWriter, CameraInfo, GTPose, scene_dir, write_models
+from rgbtrack.data.demo_layout import write_demo_frame, write_demo_mesh
 from rgbtrack.data.io import atomic_dir, remove_stale_tmp, write_json_atomic
-from rgbtrack.data.mesh import ObjectModel, load_object
+from rgbtrack.data.layouts import BOP_PATHS, DEMO_PATHS, GEN_PATHS, GEN_SPLIT, MM_PER_M, write_cam_K
+from rgbtrack.data.objects import ObjectModel, load_object
 from rgbtrack.data.synth.assets import PoolMesh, build_pool
 from rgbtrack.data.synth.difficulty import sequence_difficulty
 from rgbtrack.data.synth.scenes import SceneConfig, SynthFrame, scene_rng, sequence_scene, training_scene
 from rgbtrack.data.synth.textures import background_from_files, list_images, procedural_background
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.se3 import rotation_angle
 
-MODES = ("train", "sequence")
-SPLIT = {"train": "train_pbr", "sequence": "test"}
-MANIFEST = "rgbtrack_gen.json"
-SEQ_DIR = "sequences"
+MODES = tuple(GEN_SPLIT)
 DEPTH_SCALE = 0.1  # BOP PBR's: depth PNG value * 0.1 = mm
-MAX_DEPTH_M = 65535 * DEPTH_SCALE / 1000
+MAX_DEPTH_M = 65535 * DEPTH_SCALE / MM_PER_M
 
 
-class GenDataError(ValueError):
+class GenDataError(RgbtrackError):
     """Bad gen_data input; the message is one line that names the problem."""
 
 
@@ -105,14 +104,15 @@ def plan(job: GenJob, sequence_length: int) -> list[tuple[int, int]]:
 
 
 def scene_complete(out: Path, mode: str, scene_id: int, n_frames: int) -> bool:
-    gt = scene_dir(out, SPLIT[mode], scene_id) / BOP_PATHS["scene_gt"]
+    gt = scene_dir(out, GEN_SPLIT[mode], scene_id) / BOP_PATHS["scene_gt"]
     if not gt.is_file():
         return False
     try:
         done = len(json.loads(gt.read_text())) == n_frames
     except (OSError, ValueError):
         return False
-    return done and (mode != "sequence" or (out / SEQ_DIR / f"{scene_id:06d}" / "cam_K.txt").is_file())
+    seq_K = out / GEN_PATHS["sequence"].format(scene_id=scene_id) / DEMO_PATHS["cam_K"]
+    return done and (mode != "sequence" or seq_K.is_file())
 
 
 def _prepare_out(job: GenJob) -> None:
@@ -125,7 +125,7 @@ def _prepare_out(job: GenJob) -> None:
         probe.unlink()
     except OSError as e:
         raise GenDataError(f"{out}: output folder is not writable ({e.strerror})") from None
-    manifest = out / MANIFEST
+    manifest = out / GEN_PATHS["manifest"]
     fp = job.fingerprint()
     if manifest.is_file():
         old = json.loads(manifest.read_text())
@@ -195,7 +195,7 @@ def make_scene(task: tuple[int, int]) -> dict:
     cfg = job.scene
     rng = scene_rng(job.seed, scene_id)
     bg = _background(rng, cfg)
-    final = scene_dir(job.out, SPLIT[job.mode], scene_id)
+    final = scene_dir(job.out, GEN_SPLIT[job.mode], scene_id)
     stats = {"scene_id": scene_id, "frames": 0, "visib": [], "centre_px": [], "rot_deg": [], "outside": []}
     if job.mode == "train":
         frames = training_scene(pool, cfg, rng, n_frames)
@@ -207,7 +207,8 @@ def make_scene(task: tuple[int, int]) -> dict:
                                                     rgb_ext=job.rgb_ext, depth_scale=DEPTH_SCALE))
         seq_tmp = None
         if job.mode == "sequence":
-            seq_tmp = stack.enter_context(atomic_dir(job.out / SEQ_DIR / f"{scene_id:06d}", overwrite=True))
+            seq_final = job.out / GEN_PATHS["sequence"].format(scene_id=scene_id)
+            seq_tmp = stack.enter_context(atomic_dir(seq_final, overwrite=True))
         # encoding and writing run on a thread (cv2 and file I/O release the GIL) while the next frame renders
         io_thread = stack.enter_context(ThreadPoolExecutor(1))
         pending = []
@@ -232,8 +233,8 @@ def make_scene(task: tuple[int, int]) -> dict:
                 stats["visib"] += [i.visib_fract for i in infos]
         if seq_tmp is not None:
             obj = _W["objects"][frame.obj_ids[0] - 1]
-            write_demo_mesh(seq_tmp, obj.mesh.copy().apply_translation(obj.offset), obj.name)
-            write_cam_K(seq_tmp / "cam_K.txt", frame.state.K)
+            write_demo_mesh(seq_tmp, obj.mesh.copy().apply_translation(obj.offset), obj.name)  # the user's frame
+            write_cam_K(seq_tmp / DEMO_PATHS["cam_K"], frame.state.K)
             stats["difficulty"] = sequence_difficulty(stats["centre_px"], stats["rot_deg"], stats["visib"],
                                                       stats["outside"])
     return stats
@@ -242,8 +243,8 @@ def make_scene(task: tuple[int, int]) -> dict:
 def _write_sequence_frame(seq_dir: Path, i: int, frame: SynthFrame, rgb, depth, mask) -> None:
     """FoundationPose demo layout: the first mask only (the tracker's input), poses in the user's frame."""
     obj = _W["objects"][frame.obj_ids[0] - 1]
-    T_cam_user = frame.T_cam_obj[0] @ obj.T_centred_user
-    write_demo_frame(seq_dir, i, rgb, depth_m=depth, mask=mask if i == 0 else None, T_cam_obj=T_cam_user)
+    write_demo_frame(seq_dir, i, rgb, depth_m=depth, mask=mask if i == 0 else None,
+                     T_cam_obj=obj.to_user(frame.T_cam_obj[0]))
 
 
 def run(job: GenJob) -> dict:
@@ -252,11 +253,11 @@ def run(job: GenJob) -> dict:
     t0 = time.perf_counter()
     objects = load_objects(job)  # fail on a bad mesh before any worker starts
     _prepare_out(job)
-    write_models(job.out / "models", {i + 1: o.mesh for i, o in enumerate(objects)},
+    write_models(job.out / BOP_PATHS["models_dir"], {i + 1: o.mesh for i, o in enumerate(objects)},
                  {i + 1: o.models_info() for i, o in enumerate(objects)})
     seq_len = sum(int(n) for _, n in job.scene.segments)
     tasks = [t for t in plan(job, seq_len) if t[0] % job.num_shards == job.shard]
-    for parent in (job.out / SPLIT[job.mode], job.out / SEQ_DIR):
+    for parent in (job.out / GEN_SPLIT[job.mode], job.out / GEN_PATHS["sequences"]):
         remove_stale_tmp(parent)
     todo = [t for t in tasks if not scene_complete(job.out, job.mode, *t)]
     skipped = sum(n for _, n in tasks) - sum(n for _, n in todo)

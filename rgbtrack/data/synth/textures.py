@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+from rgbtrack.data.io import IMAGE_SUFFIXES
 
 
 def _random_color(rng: np.random.Generator) -> np.ndarray:

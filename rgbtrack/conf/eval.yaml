@@ -5,7 +5,7 @@
 #   or pred=RESULTS.csv gt=BOP_DATASET [split=test]: BOP19 AR (VSD with the renderer, MSSD, MSPD)
 defaults:
   - renderer: mujoco
-  - override hydra/job_logging: stdout
+  - override hydra/job_logging: stderr
   - _self_
 
 pred: data/box_sequences/tracks

@@ -1,22 +1,34 @@
-"""Object meshes: loading with explicit units, recentring, and the quantities every stage needs.
+"""The object model, made in one place for train, infer and eval: mesh, units, recentring, diameter,
+symmetries, and for a BOP dataset the obj_id -> mesh index map.
 
 A user's mesh comes in its own frame and units. Inside rgbtrack a mesh is always in metres and recentred on
 its bounding-box centre (renderers and crops assume the object centre is the origin); ``ObjectModel``
 keeps the offset so poses can be reported in the user's own mesh frame again:
 
     p_user = p_centred + offset        T_cam_user = T_cam_centred @ T_centred_user
+
+For a BOP dataset the "user frame" is the frame of its models (``models/obj_*.ply``), in which its ground
+truth poses and symmetries are given; ``load_dataset_objects`` makes every object in that frame, whether
+it renders the dataset's PLY or the original textured mesh gen_data made it from.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import warnings
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from scipy.spatial.distance import pdist
+
+from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.errors import RgbtrackError
+from rgbtrack.geometry.se3 import inv_T
+from rgbtrack.geometry.symmetry import symmetry_transforms
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +39,7 @@ PLAUSIBLE_DIAG_M = (0.005, 3.0)
 TYPICAL_DIAG_M = 0.2
 
 
-class MeshError(ValueError):
+class MeshError(RgbtrackError):
     """A mesh file that cannot be used; the message names the file and the problem."""
 
 
@@ -42,8 +54,8 @@ class ObjectModel:
         offset: (3,) position of the bbox centre in the user's frame, metres.
         units: the units the file was read in ("m", "cm" or "mm").
         diameter: largest distance between two vertices, metres.
-        symmetries_discrete: list of (4, 4) transforms (metres) that leave the object's look unchanged.
-        symmetries_continuous: list of {"axis": (3,), "offset": (3,)} rotational symmetries (metres).
+        symmetries: (S, 4, 4) transforms of the centred frame that leave the object's look unchanged
+            (metres, identity first; S = 1 for an object without symmetries).
     """
 
     name: str
@@ -52,8 +64,7 @@ class ObjectModel:
     offset: np.ndarray
     units: str
     diameter: float
-    symmetries_discrete: list = field(default_factory=list)
-    symmetries_continuous: list = field(default_factory=list)
+    symmetries: np.ndarray = field(default_factory=lambda: np.eye(4)[None])
 
     @property
     def radius(self) -> float:
@@ -67,20 +78,58 @@ class ObjectModel:
         return T
 
     @property
+    def T_user_centred(self) -> np.ndarray:
+        """(4, 4) maps points of the centred frame to the user's mesh frame."""
+        return inv_T(self.T_centred_user)
+
+    def to_centred(self, T_cam_user: np.ndarray) -> np.ndarray:
+        """Poses (..., 4, 4) of the user's mesh frame -> poses of the centred mesh (what renderers draw)."""
+        return np.asarray(T_cam_user, np.float64) @ self.T_user_centred
+
+    def to_user(self, T_cam_centred: np.ndarray) -> np.ndarray:
+        """Poses (..., 4, 4) of the centred mesh -> poses of the user's mesh frame."""
+        return np.asarray(T_cam_centred, np.float64) @ self.T_centred_user
+
+    @property
+    def symmetries_user(self) -> np.ndarray:
+        """(S, 4, 4) the symmetries in the user's mesh frame (where its ground-truth poses live)."""
+        return self.T_user_centred @ self.symmetries @ self.T_centred_user
+
+    @property
+    def points_user(self) -> np.ndarray:
+        """(V, 3) the mesh's vertices in the user's mesh frame, metres."""
+        return np.asarray(self.mesh.vertices, np.float64) + self.offset
+
+    @property
     def textured(self) -> bool:
         return isinstance(self.mesh.visual, trimesh.visual.TextureVisuals)
 
     def models_info(self) -> dict:
         """BOP ``models_info`` fields of the centred mesh, in metres (the BOP writer converts to mm)."""
-        from rgbtrack.data.bop import models_info_from_mesh  # bop imports this module
+        return {**models_info_from_mesh(self.mesh), "diameter": self.diameter}
 
-        info = models_info_from_mesh(self.mesh)
-        info["diameter"] = self.diameter
-        if self.symmetries_discrete:
-            info["symmetries_discrete"] = [np.asarray(T, float) for T in self.symmetries_discrete]
-        if self.symmetries_continuous:
-            info["symmetries_continuous"] = self.symmetries_continuous
-        return info
+
+def models_info_from_mesh(mesh: trimesh.Trimesh) -> dict:
+    """models_info fields of a mesh in metres: diameter (max vertex distance), min_x/y/z, size_x/y/z."""
+    lo, hi = np.asarray(mesh.bounds, np.float64)
+    size = hi - lo
+    info = {"diameter": mesh_diameter(mesh.vertices)}
+    for i, axis in enumerate("xyz"):
+        info[f"min_{axis}"] = float(lo[i])
+        info[f"size_{axis}"] = float(size[i])
+    return info
+
+
+def symmetries_from_info(info: Mapping) -> np.ndarray:
+    """(S, 4, 4) symmetry transforms of one object's models_info **in metres** (``BopDataset.models_info``:
+    symmetries_discrete as (4, 4) arrays, symmetries_continuous as {axis, offset} in metres)."""
+    return symmetry_transforms(list(info.get("symmetries_discrete", [])), list(info.get("symmetries_continuous", [])))
+
+
+def with_symmetries(obj: ObjectModel, symmetries_user: np.ndarray) -> ObjectModel:
+    """``obj`` with symmetries given in its user frame (S, 4, 4), stored in the centred frame."""
+    S = np.asarray(symmetries_user, np.float64).reshape(-1, 4, 4)
+    return replace(obj, symmetries=obj.T_centred_user @ S @ obj.T_user_centred)
 
 
 def mesh_diameter(vertices: np.ndarray) -> float:
@@ -192,3 +241,65 @@ def load_object(
         units=units,
         diameter=mesh_diameter(mesh.vertices),
     )
+
+
+class ObjectSet(Mapping):
+    """The objects of a BOP dataset: {obj_id: ObjectModel} in the frame of the dataset's models, and the one
+    obj_id -> mesh index map of every renderer that holds them (``meshes`` in that order)."""
+
+    def __init__(self, objects: Mapping[int, ObjectModel]):
+        self._objects = {int(k): objects[k] for k in sorted(objects)}
+        self._index = {obj_id: i for i, obj_id in enumerate(self._objects)}
+
+    def __getitem__(self, obj_id: int) -> ObjectModel:
+        return self._objects[obj_id]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._objects)
+
+    def __len__(self) -> int:
+        return len(self._objects)
+
+    def index(self, obj_id: int) -> int:
+        """The renderer's mesh index of ``obj_id``."""
+        if obj_id not in self._index:
+            raise RgbtrackError(f"object {obj_id} is not in the dataset (have {sorted(self._index)})")
+        return self._index[obj_id]
+
+    @property
+    def meshes(self) -> list[trimesh.Trimesh]:
+        """The centred meshes in mesh-index order (``Renderer.set_meshes``)."""
+        return [o.mesh for o in self._objects.values()]
+
+
+def load_dataset_objects(data_dir: str | Path, split: str | None = None) -> ObjectSet:
+    """The objects of a BOP dataset folder, each in the frame of its BOP model, with its symmetries.
+
+    Renders the original textured meshes named in a gen_data manifest where they still exist (gen_data's
+    BOP models are those meshes recentred, so the model frame is their centred frame), else the dataset's
+    PLY (vertex colours, mm; any placement: recentred here, with the offset kept).
+    """
+    from rgbtrack.data.bop import BopDataset
+
+    data_dir = Path(data_dir)
+    ds = BopDataset(data_dir) if split is None else BopDataset(data_dir, split)
+    infos = ds.models_info()
+    manifest = data_dir / GEN_PATHS["manifest"]
+    originals = {}
+    if manifest.is_file():
+        fp = json.loads(manifest.read_text())
+        originals = {i + 1: Path(p) for i, p in enumerate(fp.get("objects", []))}
+        units = fp.get("units", "auto")
+    objects = {}
+    for obj_id, info in sorted(infos.items()):
+        path = originals.get(obj_id)
+        if path is not None and path.is_file():
+            obj = load_object(path, units=units)
+            obj = replace(obj, offset=np.zeros(3))  # gen_data wrote this mesh centred: model frame = centred
+        else:
+            if path is not None:
+                warnings.warn(f"{path}: original mesh not found, rendering the BOP model (vertex colours)",
+                              stacklevel=2)
+            obj = load_object(ds.model_path(obj_id), units="mm")
+        objects[obj_id] = with_symmetries(obj, symmetries_from_info(info))
+    return ObjectSet(objects)

@@ -4,7 +4,7 @@ defaults:
   - model: refiner
   - size: cpu
   - trainer: cpu
-  - override hydra/job_logging: stdout
+  - override hydra/job_logging: stderr
   - _self_
 
 data: data/gen        # a gen_data BOP folder (train_pbr/)
@@ -25,6 +25,7 @@ train:
   log_every: 20
   val_every: 500
   ckpt_every: 500
+  ckpt_minutes: 5.0     # also checkpoint when this much wall time has passed since the last one (0: steps only)
   image_every: 500
   keep_checkpoints: 3   # step_*.pt files kept besides last.pt and best.pt
 

@@ -4,7 +4,7 @@ defaults:
   - renderer: mujoco
   - scene: default
   - object_set: demo
-  - override hydra/job_logging: stdout
+  - override hydra/job_logging: stderr
   - _self_
 
 n: 100            # images in total (mode=train) or number of sequences (mode=sequence)

@@ -3,12 +3,13 @@
 #        or a BOP scene folder (DATASET/SPLIT/SCENE; obj_id picks the object, its first-frame mask is used)
 defaults:
   - renderer: mujoco
-  - override hydra/job_logging: stdout
+  - override hydra/job_logging: stderr
   - _self_
 
 seq: ???
 bundle: ???
 out: ???
+overwrite: false    # out must be empty (or new); true empties it first
 units: auto         # units of the mesh file (m, cm, mm, auto); poses are written in metres in the mesh's frame
 mesh: null          # a mesh file instead of the one in seq
 obj_id: 1           # BOP scenes: which object; also the obj_id of the BOP results CSV

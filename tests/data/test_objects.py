@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from rgbtrack.cli import builtin_object
-from rgbtrack.data.mesh import MeshError, load_object, mesh_diameter
+from rgbtrack.data.objects import MeshError, load_object, mesh_diameter
 
 
 def _box_file(tmp_path, extents, offset=(0, 0, 0), name="box.ply"):

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from rgbtrack.geometry.se3 import make_T
+
 # Largest number of transformed points held at once by the symmetry-aware errors (memory bound).
 _CHUNK_POINTS = 2_000_000
 
@@ -177,23 +179,17 @@ def vsd(
     return (costs + n_comp) / float(n_union)
 
 
-def _pose(R, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = np.asarray(t, np.float64).reshape(3)
-    return T
-
-
 def vsd_render(
     renderer, mesh_id, R_est, t_est, R_gt, t_gt, depth_test, K, delta, taus, diameter,
     normalized_by_diameter=True, cost_type="step",
 ) -> np.ndarray:
     """``vsd`` with the est / gt depth maps rendered at depth_test's size by a ``rgbtrack.render.Renderer``.
 
-    renderer: has the object's mesh (metres) at index ``mesh_id`` (``set_meshes`` done); depth_test: (H, W)
+    renderer: has the object's mesh (metres) at index ``mesh_id`` (``set_meshes`` done; any object with
+    ``render_poses``, so geometry needs no import of the render package); depth_test: (H, W)
     metres; other arguments as ``vsd``. -> (len(taus),) errors.
     """
     H, W = np.shape(depth_test)
-    depth_est = renderer.render_poses(mesh_id, _pose(R_est, t_est)[None], K, W, H).depth[0]
-    depth_gt = renderer.render_poses(mesh_id, _pose(R_gt, t_gt)[None], K, W, H).depth[0]
+    T = make_T(np.stack([R_est, R_gt]).astype(np.float64), np.stack([t_est, t_gt]).astype(np.float64).reshape(2, 3))
+    depth_est, depth_gt = renderer.render_poses(mesh_id, T, K, W, H).depth
     return vsd(depth_est, depth_gt, depth_test, K, delta, taus, diameter, normalized_by_diameter, cost_type)

@@ -1,4 +1,8 @@
 # python -m rgbtrack.export refiner=RUNDIR scorer=RUNDIR out=FILE
+defaults:
+  - override hydra/job_logging: stderr   # Hydra's default would write export.log into the user's folder
+  - _self_
+
 refiner: runs/refiner   # a refiner run folder (or its bundle.pt)
 scorer: runs/scorer     # a scorer run folder (or its bundle.pt)
 out: bundle.pt

@@ -1,0 +1,195 @@
+"""A tracking run: a sequence in, the tracker's output folder out (``rgbtrack.data.layouts.TrackOutput``).
+
+``python -m rgbtrack.track`` is a thin entry over ``run``; scripts build estimators and trackers with
+``build_estimator`` / ``build_tracker`` and call ``run_sequence`` themselves.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from rgbtrack.config import build, plain, value
+from rgbtrack.data.io import write_image_atomic
+from rgbtrack.data.layouts import BopResult, ScaleRecord, TrackOutput
+from rgbtrack.data.objects import load_object
+from rgbtrack.errors import ConfigError, RgbtrackError
+from rgbtrack.infer.estimator import Observation, PoseEstimator
+from rgbtrack.infer.kalman import PoseKalman
+from rgbtrack.infer.mask_tracker import make_mask_tracker
+from rgbtrack.infer.overlay import draw_pose
+from rgbtrack.infer.register import RegisterSettings, Registrar
+from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size
+from rgbtrack.infer.sources import TrackInput, open_input
+from rgbtrack.infer.state import LossThresholds, TrackState
+from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings
+
+log = logging.getLogger("rgbtrack.track")
+
+# What each mode changes: the refiner's observed input, recovery on/off, and whether depth is read.
+MODES = {
+    "rgbtrack": {"input": "zero", "recovery": True, "depth": False},
+    "last_depth": {"input": "last_depth", "recovery": True, "depth": False},
+    "no_recovery": {"input": "zero", "recovery": False, "depth": False},
+    "depth": {"input": "zero", "recovery": True, "depth": True},
+}
+SCALE_MODES = ("none", "depth", "distance", "size")
+
+
+def build_estimator(cfg: DictConfig, inp: TrackInput, scale: float = 1.0) -> PoseEstimator:
+    """The bundle's networks and a renderer for the sequence's mesh (scaled by ``scale``)."""
+    obj = load_object(inp.mesh_path, units=inp.units, scale=scale)
+    return PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=cfg.renderer.backend, device=str(cfg.device),
+                                     untrained=value(cfg, "untrained", bool))
+
+
+def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
+    return Registrar(estimator, build(RegisterSettings, cfg.register, where="register"))
+
+
+def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str) -> Tracker:
+    """A tracker for object 0 of ``estimator`` set up by the track config and a mode (``MODES``)."""
+    if mode not in MODES:
+        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
+    m = MODES[mode]
+    settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"])
+    mt_cfg = plain(cfg.mask_tracker)
+    mask_tracker = make_mask_tracker(mt_cfg.pop("kind"), **mt_cfg) if settings.recovery else None
+    return Tracker(estimator, 0, inp.K, inp.first_mask.shape, registrar=registrar(cfg, estimator),
+                   mask_tracker=mask_tracker, kalman=PoseKalman(**plain(cfg.kalman)),
+                   thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
+
+
+def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:
+    chk = res.check
+    return {"frame": i, "im_id": stem, "state": res.state.value, "predicted": int(res.predicted),
+            "score": "" if res.score is None else f"{res.score:.4f}", "mask_area": res.mask_area,
+            "center_px": "" if chk is None or chk.center_px is None else f"{chk.center_px:.1f}",
+            "area_gap": "" if chk is None or chk.area_gap is None else f"{chk.area_gap:.3f}",
+            "reasons": "" if chk is None else "|".join(chk.reasons), "seconds": f"{dt:.4f}",
+            "times": ";".join(f"{k}={v:.4f}" for k, v in res.times.items())}
+
+
+def run_sequence(tracker: Tracker, inp: TrackInput, out: TrackOutput, use_depth: bool, overlay: bool = False,
+                 video: bool = False, progress: bool = True,
+                 on_frame: Callable[[int, FrameResult, Tracker], None] | None = None) -> dict:
+    """Track every frame of ``inp`` into ``out``; -> the summary (also summary.json).
+
+    Each frame's pose and log row are written as it is tracked, so an interrupted run leaves what it did.
+    A frame that cannot be read is a frame with no observation (``Tracker.skip``: the filter's prediction,
+    flagged in the log) and a warning naming the file. on_frame(i, FrameResult, tracker): called after
+    each frame (e.g. to collect results for evaluation).
+    """
+    if use_depth and inp.depth(0) is None:
+        raise RgbtrackError(f"{inp.name}: mode=depth needs depth images (depth/ folder)")
+    bounds = tracker.model.mesh.bounds + tracker.model.offset  # the box in the user's mesh frame
+    results, frames_out = [], []
+    writer = None
+    t_all = time.perf_counter()
+    try:
+        for i in tqdm(range(len(inp)), desc=f"track {inp.name}", unit="frame", disable=not progress):
+            stem = inp.stems[i]
+            try:
+                rgb = inp.rgb(i)
+                depth = inp.depth(i) if use_depth else None
+            except (ValueError, FileNotFoundError) as e:
+                if i == 0:
+                    raise
+                log.warning("%s; frame %s has no observation, reporting the filter's prediction", e, stem)
+                rgb = depth = None
+            t0 = time.perf_counter()
+            if i == 0:
+                res = tracker.register(rgb, inp.first_mask, depth)
+            else:
+                res = tracker.skip() if rgb is None else tracker.track(rgb, depth)
+            dt = time.perf_counter() - t0
+            out.write_pose(stem, res.T_cam_obj)
+            out.log_frame(_log_row(i, stem, res, dt))
+            score = res.score if res.score is not None else (0.0 if res.predicted else 1.0)
+            results.append(BopResult(inp.scene_id, inp.im_id(i), inp.obj_id, score, res.T_cam_obj[:3, :3],
+                                     res.T_cam_obj[:3, 3], dt))
+            if (overlay or video) and rgb is not None:
+                img = draw_pose(rgb, res.T_cam_obj, inp.K, bounds, res.state.value,
+                                f"{stem} {res.state.value}{' (predicted)' if res.predicted else ''}")
+                if overlay:
+                    write_image_atomic(out.path("overlay", stem=stem), img)
+                if video:
+                    writer = writer or cv2.VideoWriter(str(out.path("video")), cv2.VideoWriter_fourcc(*"mp4v"),
+                                                       30.0, (img.shape[1], img.shape[0]))
+                    writer.write(img[..., ::-1])
+            frames_out.append((res.state, dt))
+            if on_frame is not None:
+                on_frame(i, res, tracker)
+    finally:
+        out.close_log()
+        if writer is not None:
+            writer.release()
+        if results:  # what was tracked stays readable when a run stops early
+            out.write_bop_results(results)
+            out.write_summary(summarize(inp, frames_out, time.perf_counter() - t_all))
+    return out.read_summary()
+
+
+def summarize(inp: TrackInput, frames: list[tuple[TrackState, float]], wall: float) -> dict:
+    """fps over the tracked frames (registration excluded), per state, and the registration time."""
+    tracked = frames[1:]
+    per_state = {}
+    for s in TrackState:
+        ts = [dt for st, dt in tracked if st == s]
+        if ts:
+            per_state[s.value] = {"frames": len(ts), "fps": round(len(ts) / sum(ts), 2)}
+    track_s = sum(dt for _, dt in tracked)
+    return {"sequence": inp.name, "frames": len(frames), "of": len(inp), "register_s": round(frames[0][1], 3),
+            "fps": round(len(tracked) / track_s, 2) if tracked and track_s > 0 else None, "per_state": per_state,
+            "wall_s": round(wall, 2)}
+
+
+def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple[PoseEstimator, ScaleRecord | None]:
+    """Rescale the mesh by the factor found on the first frame (cfg.scale.mode), re-using the renderer."""
+    mode = str(cfg.scale.mode)
+    if mode not in SCALE_MODES:
+        raise ConfigError(f"scale.mode: must be one of {', '.join(SCALE_MODES)}, got {mode!r}")
+    if mode == "none":
+        return est, None
+    reg = registrar(cfg, est)
+    obs = Observation(inp.rgb(0), inp.K, mask=inp.first_mask, source=f"{inp.name} frame {inp.stems[0]}")
+    if mode == "depth":
+        depth = inp.depth(0)
+        if depth is None:
+            raise RgbtrackError(f"{inp.name}: scale.mode=depth needs a first-frame depth image (depth/)")
+        with_depth = Observation(obs.rgb, obs.K, mask=obs.mask, depth=depth, source=obs.source)
+        s = scale_binary_search(reg, with_depth, 0).scale
+    elif mode == "distance":
+        if cfg.scale.distance is None:
+            raise ConfigError("scale.distance: scale.mode=distance needs scale.distance=METRES")
+        s = scale_from_distance(reg, obs, 0, value(cfg.scale, "distance", float)).scale
+    else:
+        if cfg.scale.diameter is None:
+            raise ConfigError("scale.diameter: scale.mode=size needs scale.diameter=METRES")
+        s = scale_from_size(est.objects[0].diameter, value(cfg.scale, "diameter", float))
+    obj = load_object(inp.mesh_path, units=inp.units, scale=s)
+    est = PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=est.renderer, device=str(cfg.device),
+                                    untrained=value(cfg, "untrained", bool))
+    return est, ScaleRecord(mode=mode, recovered_scale=float(s))
+
+
+def run(cfg: DictConfig) -> dict:
+    """Track ``cfg.seq`` with ``cfg.bundle`` into ``cfg.out`` (refused when it holds files, unless
+    ``cfg.overwrite``); -> the summary."""
+    mode = str(cfg.mode)
+    if mode not in MODES:
+        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
+    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh)
+    est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
+    tracker = build_tracker(cfg, inp, est, mode)
+    out = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool))
+    if scale is not None:
+        out.write_scale(scale)
+    return run_sequence(tracker, inp, out, MODES[mode]["depth"], value(cfg, "overlay", bool),
+                        value(cfg, "video", bool), value(cfg, "progress", bool))

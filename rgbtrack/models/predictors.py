@@ -1,0 +1,115 @@
+"""The trained networks applied to pose hypotheses: refine poses, score hypotheses.
+
+Training's validation, the results scripts and the tracker all run the networks through these, so the
+networks see the same crops everywhere. A ``CropTarget`` is the hypotheses of one object in one image;
+``PoseRefiner.refine`` refines any number of them together (each network call mixes their crops).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from rgbtrack.models.crops import CropPairs, crop_pairs
+from rgbtrack.models.inputs import pair_inputs
+from rgbtrack.models.refiner import apply_refine
+from rgbtrack.render.base import Renderer
+
+
+@dataclass
+class CropTarget:
+    """N hypotheses of one object in one image.
+
+    Attributes:
+        rgb: (H, W, 3) uint8 observed image; K: (3, 3); depth: (H, W) metres or None.
+        mesh_id: the object's mesh index in the renderer; radius: half its diameter, metres.
+        T_cam_obj: (N, 4, 4) hypotheses of the centred mesh.
+    """
+
+    rgb: np.ndarray
+    K: np.ndarray
+    depth: np.ndarray | None
+    mesh_id: int
+    radius: float
+    T_cam_obj: np.ndarray
+
+
+class _CropNet:
+    """A network, the renderer that draws its A crops, and how its crop pairs are made (ModelEntry.inputs)."""
+
+    def __init__(self, model: torch.nn.Module, renderer: Renderer, inputs: dict,
+                 device: str | torch.device = "cpu", batch_size: int = 64):
+        self.model = model
+        self.renderer = renderer
+        self.inputs = dict(inputs)
+        self.device = torch.device(device)
+        self.batch_size = batch_size
+
+    def crop_inputs(self, target: CropTarget, observed_xyz: bool | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor, CropPairs]:
+        """Network inputs A, B (N, C, S, S) for the target's hypotheses and the crop pairs they came from.
+
+        observed_xyz: whether B's xyz comes from the target's depth; None = as the network was trained
+        (zeros for RGB-only networks). True feeds depth to an RGB-only network (the "last depth" ablation)."""
+        use_xyz = self.inputs["depth_input"] if observed_xyz is None else observed_xyz
+        T = np.asarray(target.T_cam_obj, np.float64).reshape(-1, 4, 4)
+        pairs = crop_pairs(self.renderer, target.mesh_id, target.rgb, target.depth if use_xyz else None, target.K,
+                           T, target.radius, self.inputs["crop_ratio"], self.inputs["crop_size"])
+        n = len(T)
+        A, B = pair_inputs(
+            torch.from_numpy(pairs.rgb_A), torch.from_numpy(pairs.depth_A), torch.from_numpy(pairs.rgb_B),
+            None if pairs.depth_B is None else torch.from_numpy(pairs.depth_B), torch.from_numpy(pairs.K_crop),
+            torch.as_tensor(T[:, :3, 3], dtype=torch.float32), torch.full((n,), float(target.radius)),
+            min_depth=self.inputs["min_depth"], validity=self.inputs["validity"],
+        )
+        return A.to(self.device), B.to(self.device), pairs
+
+
+class PoseRefiner(_CropNet):
+    """RefineNet on pose hypotheses: the one refine path of training, validation and inference."""
+
+    @torch.no_grad()
+    def step(self, A: torch.Tensor, B: torch.Tensor, T: np.ndarray, radius: torch.Tensor) -> np.ndarray:
+        """One iteration of hypotheses T (N, 4, 4) whose crop inputs A, B (N, C, S, S) are made; radius (N,)
+        metres. Runs in mini-batches of ``batch_size`` -> (N, 4, 4) float64."""
+        out_T = np.empty_like(np.asarray(T, np.float64))
+        bs, inputs = self.batch_size, self.inputs
+        for s in range(0, len(T), bs):
+            out = self.model(A[s : s + bs], B[s : s + bs])
+            T_new = apply_refine(torch.as_tensor(T[s : s + bs], dtype=torch.float32, device=self.device), out,
+                                 radius[s : s + bs].to(self.device), inputs["rot_rep"], inputs["rot_normalizer"],
+                                 inputs["trans_rep"])
+            out_T[s : s + bs] = T_new.double().cpu().numpy()
+        return out_T
+
+    @torch.no_grad()
+    def refine(self, targets: list[CropTarget], iterations: int, observed_xyz: bool | None = None
+               ) -> list[np.ndarray]:
+        """Refine every target's hypotheses ``iterations`` times -> one (N_i, 4, 4) float64 per target.
+
+        observed_xyz: see ``crop_inputs``."""
+        Ts = [np.asarray(t.T_cam_obj, np.float64).reshape(-1, 4, 4).copy() for t in targets]
+        for _ in range(iterations):
+            A, B = [], []
+            for t, T in zip(targets, Ts, strict=True):
+                a, b, _ = self.crop_inputs(replace(t, T_cam_obj=T), observed_xyz)
+                A.append(a)
+                B.append(b)
+            radius = torch.cat([torch.full((len(T),), float(t.radius)) for t, T in zip(targets, Ts, strict=True)])
+            T_all = self.step(torch.cat(A), torch.cat(B), np.concatenate(Ts), radius)
+            Ts = np.split(T_all, np.cumsum([len(T) for T in Ts])[:-1])
+        return Ts
+
+
+class PoseScorer(_CropNet):
+    """ScoreNet on the hypotheses of one target, all compared as one group."""
+
+    @torch.no_grad()
+    def score(self, target: CropTarget) -> np.ndarray:
+        """Scores (N,) of the target's N hypotheses; higher is better."""
+        A, B, _ = self.crop_inputs(target)
+        n = len(np.asarray(target.T_cam_obj).reshape(-1, 4, 4))
+        return self.model(A, B, group_size=n, chunk=self.batch_size)[0].float().cpu().numpy()
+

@@ -1,0 +1,140 @@
+"""A training run from a composed ``train`` config: the task, its cache, the validation frames, the Trainer.
+
+``python -m rgbtrack.train`` is a thin entry over ``run``; scripts and tests build tasks with
+``task_from_config`` (e.g. from a bundle's recorded config).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch.distributed as dist
+from omegaconf import DictConfig, OmegaConf
+
+from rgbtrack.config import build, plain, value
+from rgbtrack.data.objects import load_dataset_objects
+from rgbtrack.errors import ConfigError
+from rgbtrack.render import make_renderer
+from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
+from rgbtrack.train.losses import LOSS_NORMS
+from rgbtrack.train.samples import (
+    CACHE_DIR,
+    CacheSpec,
+    HypothesisSpec,
+    build_cache,
+    cache_nbytes,
+    check_data_dir,
+    list_instances,
+    load_cache,
+    split_scenes,
+)
+from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
+
+log = logging.getLogger("rgbtrack.train")
+
+# Keys of configs recorded by bundles of older versions, and what they mean now.
+_LEGACY_HYPOTHESES = {"trans_scale_random": lambda v: ("trans_scale_p", 1.0 if v else 0.0)}
+
+
+def hypotheses_from_config(node) -> HypothesisSpec:
+    """``model.hypotheses`` as a HypothesisSpec (also the configs recorded by older bundles)."""
+    hyp = dict(plain(node))
+    for old, new in _LEGACY_HYPOTHESES.items():
+        if old in hyp:
+            k, v = new(hyp.pop(old))
+            hyp[k] = v
+    return build(HypothesisSpec, hyp, where="model.hypotheses")
+
+
+def task_from_config(cfg: DictConfig):
+    """The task (refiner or scorer), its network arguments and its hypothesis spec."""
+    m = cfg.model
+    hyp = hypotheses_from_config(m.hypotheses)
+    inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
+              "depth_input": value(m, "depth_input", bool), "validity": value(m, "validity", bool),
+              "min_depth": value(m, "min_depth", float)}
+    # A config recorded before positions existed trained the 1d code.
+    net = {"width": value(cfg.size, "width", float), "in_channels": 7 if inputs["validity"] else 6,
+           "heads": value(m, "heads", int), "positions": str(m.get("positions", "1d"))}
+    if m.kind == "refiner":
+        inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(value(m, "rot_normalizer_deg", float))),
+                      trans_rep=m.trans_rep)
+        net["rot_rep"] = m.rot_rep
+        norm = str(m.loss.get("norm", "l2"))
+        if norm not in LOSS_NORMS:
+            raise ConfigError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
+        task = RefinerTask(inputs, value(m.loss, "w_trans", float), value(m.loss, "w_rot", float), hyp,
+                           value(m, "val_iterations", int), norm)
+    elif m.kind == "scorer":
+        task = ScorerTask(inputs, value(m, "margin", float), hyp)
+    else:
+        raise ConfigError(f"model.kind: unknown model kind {m.kind!r} (use model=refiner or model=scorer)")
+    return task, net, hyp
+
+
+def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int]) -> CacheSpec:
+    """What the training cache of this config holds (the renderer too: another backend draws other crops)."""
+    obj_ids = None if cfg.obj_ids is None else tuple(int(i) for i in cfg.obj_ids)
+    per_instance = cfg.cache.per_instance if cfg.cache.per_instance is not None else cfg.model.per_instance
+    args = plain(cfg.renderer.args) or {}
+    return CacheSpec(scene_ids=tuple(scene_ids), obj_ids=obj_ids, min_visib=value(cfg.cache, "min_visib", float),
+                     per_instance=int(per_instance), crop_size=task.inputs["crop_size"],
+                     crop_ratio=task.inputs["crop_ratio"], hypotheses=hyp, seed=value(cfg, "seed", int),
+                     renderer=str(cfg.renderer.backend),
+                     renderer_args=tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(args.items())),
+                     with_depth=task.inputs["depth_input"])
+
+
+def run(cfg: DictConfig) -> dict:
+    """Build the cache, the validation frames and the trainer from a composed train config, and train."""
+    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer"))
+    loop = build(LoopSettings, cfg.train, where="train")
+    if loop.max_steps <= 0 or loop.batch_size <= 0:
+        raise TrainError(f"train.max_steps and train.batch_size must be > 0, got {loop.max_steps}, {loop.batch_size}")
+    data = Path(cfg.data)
+    ds = check_data_dir(data)
+    task, net, hyp = task_from_config(cfg)
+    augment = build(AugmentSpec, cfg.augment, where="augment")
+    train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
+    spec = cache_spec(cfg, task, hyp, train_scenes)
+    lead = not dist.is_initialized() or dist.get_rank() == 0
+    t0 = time.perf_counter()
+    cache_dir = data / CACHE_DIR / spec.key()
+    if lead:
+        build_cache(data, spec, progress=bool(cfg.progress))
+    if dist.is_initialized():
+        dist.barrier()  # the other processes read the cache the first one renders
+    cache = load_cache(cache_dir)
+    cache_s = time.perf_counter() - t0
+    val = None
+    objects = load_dataset_objects(data)
+    if lead:
+        val_inst = list_instances(ds, val_scenes, None if spec.obj_ids is None else list(spec.obj_ids),
+                                  spec.min_visib)
+        frames = load_val_frames(ds, val_inst, objects, value(cfg.cache, "val_instances", int))
+
+        def make():
+            r = make_renderer(spec.renderer, **dict(spec.renderer_args))
+            r.set_meshes(objects.meshes)
+            return r
+
+        val = (frames, objects, make) if frames else None
+        log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
+                 len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
+    prov = {"data": str(data.resolve()), "cache": cache_dir.name, "cache_items": int(len(cache["rgb_A"])),
+            "train_scenes": len(train_scenes), "val_scenes": len(val_scenes),
+            # Inference refuses meshes far from these sizes (wrong units or a bundle for other objects).
+            "objects": {objects[i].name: float(objects[i].diameter) for i in objects},
+            "config": OmegaConf.to_container(cfg, resolve=True)}
+    trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
+                      provenance=prov, progress=bool(cfg.progress))
+    t1 = time.perf_counter()
+    result = trainer.fit()
+    result["train_seconds"] = round(time.perf_counter() - t1, 1)
+    result["cache_seconds"] = round(cache_s, 1)
+    result["samples_seen"] = trainer.step * loop.batch_size * trainer.world
+    return result
