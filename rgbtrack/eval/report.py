@@ -31,6 +31,7 @@ from rgbtrack.eval.sequences import (
     SequenceErrors,
     occlusion_runs,
 )
+from rgbtrack.geometry.masks import true_runs
 
 ALL_ROW = "all (pooled)"
 # Table I columns: (metrics key, Markdown header, decimals).
@@ -133,20 +134,13 @@ def scale_table(results: dict) -> Table | None:
     return t if t.rows else None
 
 
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    """[(start, end)) of the True runs of a (N,) bool array."""
-    d = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
-    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
-
-
-
 def _mark_frames(ax, e: SequenceErrors, states: bool = True) -> None:
     """Shade the tracker states (lost, recovering) and hatch the full occlusions along the frame axis."""
     f = e.frames
     if states and e.states is not None:
         st = np.array(e.states)
         for name, (colour, alpha) in STATE_COLOURS.items():
-            for a, b in _runs(st == name):
+            for a, b in true_runs(st == name):
                 ax.axvspan(f[a] - 0.5, f[b - 1] + 0.5, color=colour, alpha=alpha, lw=0, label=name)
     if e.visib is not None:
         for a, b in occlusion_runs(e.visib):

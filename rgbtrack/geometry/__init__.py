@@ -1,4 +1,5 @@
-"""Geometry for RGB-only 6D pose: SE(3), cameras, crops, rotation grids and object symmetries.
+"""Geometry for RGB-only 6D pose: SE(3), cameras, crops, masks, rotation grids and object
+symmetries.
 
 Conventions: metres and radians, OpenCV camera (x right, y down, z forward), ``T_cam_obj`` maps
 object points to camera points, pixel centres at integer coordinates.
@@ -6,11 +7,11 @@ object points to camera points, pixel centres at integer coordinates.
 
 from rgbtrack.geometry.camera import Intrinsics, backproject, project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window, warp_to_crop
+from rgbtrack.geometry.masks import mask_box, true_runs
 from rgbtrack.geometry.rotations import (
     cluster_rotations,
     icosphere_views,
     rotation_grid,
-    uniform_so3,
     view_rotation,
 )
 from rgbtrack.geometry.se3 import (
@@ -37,6 +38,7 @@ __all__ = [
     "icosphere_views",
     "inv_T",
     "make_T",
+    "mask_box",
     "matrix_to_axis_angle",
     "project_points",
     "rotation_6d_to_matrix",
@@ -45,7 +47,7 @@ __all__ = [
     "symmetries_from_models_info",
     "symmetry_transforms",
     "transform_points",
-    "uniform_so3",
+    "true_runs",
     "view_rotation",
     "warp_to_crop",
 ]

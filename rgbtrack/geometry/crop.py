@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from rgbtrack.geometry.camera import project_points
-from rgbtrack.geometry.se3 import check_shape, _like, _zeros
+from rgbtrack.geometry.se3 import _like, _zeros, check_shape
 
 # Centre, then +-x and +-y of the camera frame: offsets that, scaled by the radius, span the crop.
 _BOX_OFFSETS = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=np.float64)

@@ -1,6 +1,7 @@
-"""Rotation sampling: uniform SO(3), icosphere viewpoint grids and symmetry-aware clustering (numpy).
+"""Rotation hypotheses: icosphere viewpoint grids and symmetry-aware clustering (numpy).
 
-Grid rotations are ``R_cam_obj``: they map object-frame directions to the OpenCV camera frame.
+Grid rotations are ``R_cam_obj``: they map object-frame directions to the OpenCV camera frame. Random
+rotations (Haar measure) come from scipy: ``Rotation.random(n, rng=rng).as_matrix()``.
 """
 
 import numpy as np
@@ -8,14 +9,6 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.geometry.se3 import check_shape
-
-
-def uniform_so3(n, rng):
-    """n rotations drawn uniformly (Haar measure) from SO(3).
-
-    n: int, rng: np.random.Generator -> (n, 3, 3).
-    """
-    return Rotation.random(n, rng=rng).as_matrix().reshape(n, 3, 3)
 
 
 def icosphere_views(subdivisions=1):

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.geometry.se3 import make_T
+
 _T, _V, _PHI, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 # The measurement is [t, phi]: a translation and the rotation residual log(R_meas R^T).
@@ -109,22 +111,13 @@ class PoseKalman:
     def pose(self) -> np.ndarray:
         """Current pose estimate T_cam_obj (4, 4)."""
         self._require_init()
-        T = np.eye(4)
-        T[:3, :3] = self._R.as_matrix()
-        T[:3, 3] = self._x[_T]
-        return T
+        return make_T(self._R.as_matrix(), self._x[_T])
 
     @property
     def velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """(v (3,) m/frame, w (3,) rad/frame camera-frame rotation vector)."""
         self._require_init()
         return self._x[_V].copy(), self._x[_W].copy()
-
-    @property
-    def position_std(self) -> np.ndarray:
-        """(3,) std of the translation estimate, m per axis."""
-        self._require_init()
-        return np.sqrt(np.diag(self._P)[_T])
 
     def predict(self) -> np.ndarray:
         """Advance one frame at constant velocity and return the predicted pose (4, 4)."""

@@ -23,6 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from rgbtrack.geometry.masks import mask_box
+
 # 8-bit conversions from RGB and the number of values of each channel after it (OpenCV's 8-bit hue is 0..179).
 _COLOR_SPACES = {
     "rgb": (None, (256, 256, 256)),
@@ -57,9 +59,9 @@ def _check_mask(mask: np.ndarray, shape: tuple[int, int], name: str) -> np.ndarr
 
 
 def _bbox(mask: np.ndarray) -> Box | None:
-    """Box of a (H, W) bool or 0/1 uint8 mask; None when it is empty."""
-    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
-    return None if w == 0 else (x, y, x + w, y + h)
+    """End-exclusive Box of a (H, W) bool or 0/1 uint8 mask (``mask_box`` + 1 at the ends); None when empty."""
+    box = mask_box(mask)
+    return None if box is None else (int(box[0]), int(box[1]), int(box[2]) + 1, int(box[3]) + 1)
 
 
 def _union(boxes: list[Box]) -> Box:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.rotations import rotation_grid
+from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
 
@@ -73,7 +73,8 @@ class RegisterSettings:
 class Registrar:
     """Registers objects of a ``PoseEstimator`` from a mask (and optionally depth).
 
-    R_grid: (M, 3, 3) rotation hypotheses (default: FoundationPose's 252-rotation icosphere grid).
+    R_grid: (M, 3, 3) rotation hypotheses (default: FoundationPose's 252-rotation icosphere grid). Each object
+    searches ``grid(obj)``, this grid thinned by the object's symmetries.
     """
 
     def __init__(self, estimator: PoseEstimator, settings: RegisterSettings | None = None,
@@ -82,6 +83,7 @@ class Registrar:
         self.settings = settings or RegisterSettings()
         self.R_grid = rotation_grid() if R_grid is None else np.asarray(R_grid, np.float64)
         self._mean_area_1m: dict[int, float] = {}
+        self._grids: dict[int, np.ndarray] = {}
 
     def __call__(self, obs: Observation, obj: int, method: str | None = None) -> Registration:
         """Register object ``obj`` in ``obs`` (its mask required; with depth, the "+ depth" initialisation)."""
@@ -98,8 +100,21 @@ class Registrar:
 
     # ---- shared pieces -------------------------------------------------------------------------------
 
+    def grid(self, obj: int) -> np.ndarray:
+        """(M_obj, 3, 3) the rotation hypotheses of object ``obj``: R_grid thinned by its symmetries.
+
+        As FoundationPose: two rotations closer than 30 deg up to a symmetry of the object render nearly the
+        same image, so only the first of them is kept (``cluster_rotations``). An object without symmetries
+        (S = 1) keeps the whole R_grid. Computed once per object.
+        """
+        if obj not in self._grids:
+            sym_R = self.est.objects[obj].symmetries[:, :3, :3]
+            self._grids[obj] = self.R_grid if len(sym_R) == 1 else self.R_grid[cluster_rotations(self.R_grid, sym_R)]
+        return self._grids[obj]
+
     def hypotheses(self, obs: Observation, z: float, R: np.ndarray | None = None) -> np.ndarray:
-        """Rotations R (default the grid) at the mask centre back-projected at depth z -> (M, 4, 4)."""
+        """Rotations R (default the whole R_grid; the searches pass ``grid(obj)``) at the mask centre
+        back-projected at depth z -> (M, 4, 4)."""
         R = self.R_grid if R is None else R
         t = backproject(mask_stats(obs.mask).centre[None], np.array([z]), obs.K)[0]
         return make_T(R, np.broadcast_to(t, (len(R), 3)))
@@ -116,8 +131,7 @@ class Registrar:
     def mean_area_1m(self, obs: Observation, obj: int) -> float:
         """Mean silhouette area (pixels) of the object over the grid's rotations at 1 m, with obs.K."""
         if obj not in self._mean_area_1m:
-            T = self.hypotheses(obs, 1.0, self.R_grid[:: max(1, len(self.R_grid) // 42)])
-            T[:, :3, 3] = [0.0, 0.0, 1.0]
+            T = make_T(self.R_grid[:: max(1, len(self.R_grid) // 42)], np.array([0.0, 0.0, 1.0]))
             self._mean_area_1m[obj] = float(self.est.silhouettes(obs, obj, T).area.mean())
         return self._mean_area_1m[obj]
 
@@ -131,7 +145,7 @@ class Registrar:
         best_T, best_score = None, -np.inf
         while low <= high:
             mid = (low + high) / 2
-            T, scores = self.refine_score(obs, obj, self.hypotheses(obs, mid))
+            T, scores = self.refine_score(obs, obj, self.hypotheses(obs, mid, self.grid(obj)))
             n += len(T)
             i = int(np.argmax(scores))
             best_T, best_score = T[i], float(scores[i])
@@ -154,11 +168,11 @@ class Registrar:
         rendered area implies until z moves < tol (module doc)."""
         s = self.settings
         z = float(np.clip(np.sqrt(self.mean_area_1m(obs, obj) / mask_stats(obs.mask).area), *s.z_range))
-        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, z), s.first_iterations)
+        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, z, self.grid(obj)), s.first_iterations)
         keep = np.argsort(-scores)[: s.keep]
         T, scores = self.refine_score(obs, obj, T[keep])
         reg = self.depth_rounds(obs, obj, T, scores, s.max_rounds)
-        reg.hypotheses += len(keep) + len(self.R_grid)
+        reg.hypotheses += len(keep) + len(self.grid(obj))
         return reg
 
     def depth_rounds(self, obs: Observation, obj: int, T: np.ndarray, scores: np.ndarray, rounds: int,
@@ -188,7 +202,7 @@ class Registrar:
         s = self.settings
         cands, trials, n = [], [], 0
         for z in np.geomspace(*s.z_range, s.samples):
-            T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(z)))
+            T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(z), self.grid(obj)))
             n += len(T)
             i = int(np.argmax(scores))
             ratio = self.area_ratio(obs, obj, T[i])
@@ -202,6 +216,6 @@ class Registrar:
         d = obs.depth[obs.mask & (obs.depth > 0.001)]
         if d.size == 0:
             raise RegistrationError(f"{obs.source}: no valid depth inside the mask")
-        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(np.median(d))))
+        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(np.median(d)), self.grid(obj)))
         i = int(np.argmax(scores))
         return Registration(T[i], float(scores[i]), [(float(T[i][2, 3]), self.area_ratio(obs, obj, T[i]))], len(T))

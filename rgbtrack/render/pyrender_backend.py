@@ -13,6 +13,7 @@ import pyrender.renderer
 import trimesh
 
 import rgbtrack.render.egl  # noqa: F401  (sets PYOPENGL_PLATFORM before pyrender is imported)
+from rgbtrack.geometry.se3 import make_T
 from rgbtrack.render.base import MAX_LIGHTS, T_GL_CV, Renderer, gl_projection
 from rgbtrack.render.types import SceneState
 
@@ -92,9 +93,7 @@ class PyrenderRenderer(Renderer):
             if on:
                 light = state.lights[j]
                 node.light.color = np.asarray(light.color, float)
-                pose = np.eye(4)
-                pose[:3, 3] = T_GL_CV[:3, :3] @ light.position
-                self._scene.set_pose(node, pose)
+                self._scene.set_pose(node, make_T(np.eye(3), T_GL_CV[:3, :3] @ light.position))
         flags = pyrender.RenderFlags.NONE if rgb else pyrender.RenderFlags.DEPTH_ONLY
         out = self._r.render(self._scene, flags=flags)
         color, depth = (out if rgb else (None, out))

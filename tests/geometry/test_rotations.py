@@ -2,12 +2,12 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from rgbtrack.geometry.rotations import (
     cluster_rotations,
     icosphere_views,
     rotation_grid,
-    uniform_so3,
     view_rotation,
 )
 from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle, transform_points
@@ -25,22 +25,6 @@ def _pairwise_angles(R):
     a = rotation_angle(R[:, None], R[None])
     a[np.arange(len(R)), np.arange(len(R))] = np.inf
     return a
-
-
-def test_uniform_so3_is_haar_distributed():
-    R = uniform_so3(20000, np.random.default_rng(0))
-    assert R.shape == (20000, 3, 3)
-    _assert_rotations(R)
-    # Haar: E[trace] = 0 and Var[trace] = 1, so the mean has std 0.007.
-    trace = np.trace(R, axis1=-2, axis2=-1)
-    assert abs(trace.mean()) < 0.03
-    assert trace.var() == pytest.approx(1.0, abs=0.05)
-    # Angle CDF (theta - sin theta) / pi: P(theta < pi/2) = 0.1817, which uniform Euler angles miss.
-    angle = rotation_angle(np.eye(3), R)
-    assert np.mean(angle < np.pi / 2) == pytest.approx((np.pi / 2 - 1) / np.pi, abs=0.015)
-    np.testing.assert_array_equal(
-        uniform_so3(5, np.random.default_rng(7)), uniform_so3(5, np.random.default_rng(7))
-    )
 
 
 def test_icosphere_views_are_distinct_unit_vectors():
@@ -84,7 +68,7 @@ def test_rotation_grid_structure_and_coverage():
         grid[5 * 6 + 2], np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ grid[5 * 6], atol=1e-12
     )
     # Every rotation is within 35 deg of a grid rotation (measured covering radius 34.6 deg).
-    R = uniform_so3(1000, np.random.default_rng(5))
+    R = Rotation.random(1000, rng=np.random.default_rng(5)).as_matrix()
     assert np.degrees(rotation_angle(R[:, None], grid[None]).min(1).max()) < 35.0
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.rotations import uniform_so3
 from rgbtrack.geometry.se3 import (
     axis_angle_to_matrix,
     inv_T,
@@ -20,7 +20,7 @@ def rng():
 
 
 def _random_T(rng, n):
-    return make_T(uniform_so3(n, rng), rng.normal(size=(n, 3)))
+    return make_T(Rotation.random(n, rng=rng).as_matrix(), rng.normal(size=(n, 3)))
 
 
 def test_make_T_layout_and_broadcast():
@@ -64,7 +64,7 @@ def test_transform_points_broadcasts_batch_of_poses_over_one_point_set(rng):
 def test_rotation_angle_known(angle, rng):
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
-    R_a = uniform_so3(1, rng)[0]
+    R_a = Rotation.random(rng=rng).as_matrix()
     R_b = R_a @ axis_angle_to_matrix(angle * axis)
     assert rotation_angle(R_a, R_b) == pytest.approx(angle, abs=1e-9, rel=1e-6)
     got_t = rotation_angle(torch.from_numpy(R_a), torch.from_numpy(R_b))
@@ -102,7 +102,7 @@ def test_rotation_6d_gives_rotations_and_inverts_on_rows(rng):
         (R @ R.transpose(-1, -2)).numpy(), np.broadcast_to(np.eye(3), (7, 3, 3)), atol=1e-12
     )
     np.testing.assert_allclose(torch.linalg.det(R).numpy(), np.ones(7), atol=1e-12)
-    R0 = torch.from_numpy(uniform_so3(7, rng))
+    R0 = torch.from_numpy(Rotation.random(7, rng=rng).as_matrix())
     np.testing.assert_allclose(
         rotation_6d_to_matrix(R0[:, :2, :].reshape(7, 6)).numpy(), R0.numpy(), atol=1e-12
     )

@@ -2,15 +2,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.kalman import PoseKalman
 
 
 def _pose(rotvec_or_R, t):
-    T = np.eye(4)
     R = rotvec_or_R if isinstance(rotvec_or_R, Rotation) else Rotation.from_rotvec(rotvec_or_R)
-    T[:3, :3] = R.as_matrix()
-    T[:3, 3] = t
-    return T
+    return make_T(R.as_matrix(), np.asarray(t, np.float64))
+
+
+def _position_std(kf):
+    """(3,) std of the filter's translation estimate, m per axis, from its covariance."""
+    return np.sqrt(np.diag(kf._P)[:3])
 
 
 def _rot_err_deg(T_a, T_b):
@@ -53,15 +56,23 @@ def test_rotation_through_more_than_half_a_turn_does_not_wrap():
     np.testing.assert_allclose(kf.velocity[1], w, atol=2e-3)
 
 
-def test_predict_without_updates_grows_position_std():
+def test_predict_without_updates_grows_the_covariance():
     kf = PoseKalman()
     kf.reset(_pose([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
-    stds = [kf.position_std]
+    covs = [kf._P.copy()]
     for _ in range(10):
         kf.predict()
-        stds.append(kf.position_std)
-    stds = np.array(stds)
-    assert np.all(np.diff(stds, axis=0) > 0)
+        covs.append(kf._P.copy())
+    for P in covs:
+        np.testing.assert_allclose(P, P.T, atol=1e-15)
+        assert np.linalg.eigvalsh(P).min() > 0
+    var_t = np.array([np.diag(P)[:3] for P in covs])  # (11, 3) position variances
+    assert np.all(np.diff(var_t, axis=0) > 0)
+    # From rest, after k frames: r^2 + (k p0_vel)^2 + the white acceleration of frame j carried k - j frames,
+    # q^2 sum_{m<k} (m + 1/2)^2.
+    k = np.arange(11)[:, None].repeat(3, axis=1)
+    q_sum = kf.q_trans**2 * ((k - 1) * k * (2 * k - 1) / 6 + k * (k - 1) / 2 + k / 4)
+    np.testing.assert_allclose(var_t, kf.r_trans**2 + (k * kf.p0_vel) ** 2 + q_sum, rtol=1e-12)
     # With no velocity the prediction of a reset filter stays put.
     np.testing.assert_allclose(kf.pose[:3, 3], [0.0, 0.0, 1.0])
 
@@ -92,7 +103,7 @@ def test_noisy_measurements_are_smoothed(q_trans, q_rot, max_ratio):
     assert np.all(filt_t < max_ratio * meas_t)
     assert np.all(filt_r < max_ratio * meas_r)
     # The filter's own uncertainty matches the error it makes.
-    np.testing.assert_allclose(filt_t, kf.position_std, rtol=0.25)
+    np.testing.assert_allclose(filt_t, _position_std(kf), rtol=0.25)
 
 
 def test_per_call_noise_sets_the_pull_of_a_measurement():

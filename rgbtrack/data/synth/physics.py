@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.data.synth.assets import PoolMesh
+from rgbtrack.geometry.se3 import make_T
 
 
 @dataclass
@@ -97,7 +98,4 @@ class PhysicsScene:
 
     def poses(self) -> np.ndarray:
         """(B, 4, 4) world poses of the bodies, in the order given."""
-        T = np.tile(np.eye(4), (len(self.bodies), 1, 1))
-        T[:, :3, :3] = self.data.xmat[self._body_ids].reshape(-1, 3, 3)
-        T[:, :3, 3] = self.data.xpos[self._body_ids]
-        return T
+        return make_T(self.data.xmat[self._body_ids].reshape(-1, 3, 3), self.data.xpos[self._body_ids])

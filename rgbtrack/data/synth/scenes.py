@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from rgbtrack.data.synth.assets import PoolMesh, indices
 from rgbtrack.data.synth.physics import BodySpec, PhysicsScene
+from rgbtrack.geometry.se3 import make_T
 from rgbtrack.render.types import Light, SceneState
 
 
@@ -91,10 +92,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=WORLD_UP) -> np.ndarray:
     if np.linalg.norm(x) < 1e-6:  # looking straight along up: any x will do
         x = np.cross(z, [1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = eye
-    return T
+    return make_T(np.stack([x, np.cross(z, x), z], axis=1), eye)
 
 
 def sample_intrinsics(rng: np.random.Generator, cfg: SceneConfig) -> np.ndarray:
@@ -138,17 +136,6 @@ def sample_colors(rng: np.random.Generator, pool: list[PoolMesh]) -> np.ndarray:
     return rgba
 
 
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    return Rotation.random(random_state=rng).as_matrix()
-
-
-def _pose(R: np.ndarray, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
-
-
 class _Frames:
     """Shared bookkeeping: body pool indices, per-scene colours and floor, camera-frame states."""
 
@@ -159,7 +146,7 @@ class _Frames:
         self.rgba = sample_colors(rng, pool)
         floors = indices(pool, "floor")
         self.floor = int(rng.choice(floors)) if len(floors) and rng.random() < cfg.p_floor else None
-        self.T_world_floor = _pose(Rotation.from_rotvec([0, 0, rng.uniform(0, 2 * np.pi)]).as_matrix(), [0, 0, 0])
+        self.T_world_floor = make_T(Rotation.from_rotvec([0, 0, rng.uniform(0, 2 * np.pi)]).as_matrix(), [0, 0, 0])
 
     def frame(self, T_world_bodies: np.ndarray, T_world_cam: np.ndarray, K: np.ndarray,
               lights: list[Light], ambient: np.ndarray) -> SynthFrame:
@@ -196,7 +183,7 @@ def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         speed = rng.uniform(*cfg.throw_speed)
         heading = rng.uniform(0, 2 * np.pi)
         v = np.array([np.cos(heading) * speed, np.sin(heading) * speed, 0 if push else rng.uniform(-0.2, 0.5)])
-        bodies.append(BodySpec(p, "free", _pose(_random_rotation(rng), [*xy, z]), v,
+        bodies.append(BodySpec(p, "free", make_T(Rotation.random(rng=rng).as_matrix(), [*xy, z]), v,
                                rng.normal(0, cfg.spin, 3)))
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, targets)
@@ -295,14 +282,14 @@ def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
     T_world_cam = look_at(eye, look)
     distractors = indices(pool, "distractor")
     n_d = min(len(distractors), rng.integers(cfg.distractors_per_scene[0], cfg.distractors_per_scene[1] + 1))
-    R = _random_rotation(rng)
-    T0 = T_world_cam @ _pose(R, centres[0])
+    R = Rotation.random(rng=rng).as_matrix()
+    T0 = T_world_cam @ make_T(R, centres[0])
     bodies = [BodySpec(target, "held", T0)]
     for d in rng.choice(distractors, size=n_d, replace=False):
         xy = rng.uniform(-0.3, 0.3, 2) + look[:2]
-        bodies.append(BodySpec(int(d), "free", _pose(_random_rotation(rng), [*xy, 0.1]), None, None))
+        bodies.append(BodySpec(int(d), "free", make_T(Rotation.random(rng=rng).as_matrix(), [*xy, 0.1]), None, None))
     board = int(indices(pool, "occluder")[0])
-    away = _pose(np.eye(3), [0, 0, -5.0])  # below the floor, out of sight
+    away = make_T(np.eye(3), [0, 0, -5.0])  # below the floor, out of sight
     bodies.append(BodySpec(board, "kinematic", away))
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, [target])
@@ -310,9 +297,9 @@ def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
     R_board = T_world_cam[:3, :3]  # board faces the camera
     for i in range(len(centres)):
         R = Rotation.from_rotvec(rotvecs[i]).as_matrix() @ R
-        sim.set_target(0, T_world_cam @ _pose(R, centres[i]))
+        sim.set_target(0, T_world_cam @ make_T(R, centres[i]))
         if np.isfinite(boards[i]).all():
-            sim.set_target(len(bodies) - 1, _pose(R_board, (T_world_cam @ np.append(boards[i], 1))[:3]))
+            sim.set_target(len(bodies) - 1, make_T(R_board, (T_world_cam @ np.append(boards[i], 1))[:3]))
         else:
             sim.set_target(len(bodies) - 1, away)
         sim.step(1.0 / cfg.fps)
