@@ -1,23 +1,15 @@
-"""What the thin ``python -m rgbtrack.X`` entry points share: config location, asset paths, error exits."""
+"""What entry points and scripts share: shipped assets, composing a config, a script's own key=value arguments."""
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
-from rgbtrack.config import CONF_DIR as _CONF_DIR
+from rgbtrack.config import CONF_DIR
 from rgbtrack.errors import RgbtrackError
 
-CONF_DIR = str(_CONF_DIR)
 ASSET_OBJECTS = Path(__file__).resolve().parent / "assets" / "objects"
 # The box bundle made by scripts/train_box.sh (the documented CPU recipe), for the demo and the tests.
 SHIPPED_BUNDLE = Path(__file__).resolve().parent / "assets" / "bundles" / "box_cpu.pt"
-# Errors of the file system that name the path: a user can fix them, so one line, no traceback.
-USER_ERRORS = (RgbtrackError, FileNotFoundError, FileExistsError, PermissionError, NotADirectoryError,
-               IsADirectoryError)
 
 
 def builtin_object(name: str) -> Path:
@@ -34,7 +26,7 @@ def compose(name: str, overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return hydra_compose(config_name=name, overrides=overrides)
 
 
@@ -48,19 +40,3 @@ def split_keys(argv: list[str], defaults: dict[str, str]) -> tuple[dict[str, str
         else:
             rest.append(a)
     return args, rest
-
-
-def fail(prog: str, error: BaseException) -> None:
-    """Exit with one line naming the problem instead of a traceback."""
-    msg = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-    sys.exit(f"{prog}: error: {msg}")
-
-
-@contextlib.contextmanager
-def main_guard(prog: str) -> Iterator[None]:
-    """The one place every entry point turns the project's user-facing errors into a one-line exit."""
-    try:
-        yield
-    except USER_ERRORS as e:
-        logging.getLogger(f"rgbtrack.{prog}").debug("user error", exc_info=True)
-        fail(prog, e)

@@ -8,7 +8,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, main_guard
+from rgbtrack.config import CONF_DIR
+from rgbtrack.errors import main_guard
 from rgbtrack.models.bundle import BundleError, bundle_path, load_bundle, save_bundle
 
 
@@ -24,7 +25,7 @@ def join_runs(refiner: str | Path, scorer: str | Path, out: str | Path) -> dict:
                                    "best": e.provenance.get("best")} for k, e in (("refiner", ref), ("scorer", sco))}}
 
 
-@hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     with main_guard("export"):
         print(json.dumps(join_runs(cfg.refiner, cfg.scorer, cfg.out)))

@@ -16,10 +16,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from rgbtrack.cli import CONF_DIR, builtin_object, main_guard
-from rgbtrack.config import build, plain, value
+from rgbtrack.cli import builtin_object
+from rgbtrack.config import CONF_DIR, build, plain, value
 from rgbtrack.data.synth.job import GenJob, run
 from rgbtrack.data.synth.scenes import SceneConfig
+from rgbtrack.errors import main_guard
 
 
 def job_from_config(cfg: DictConfig) -> GenJob:
@@ -39,7 +40,7 @@ def job_from_config(cfg: DictConfig) -> GenJob:
     )
 
 
-@hydra.main(config_path=CONF_DIR, config_name="gen_data", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="gen_data", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     with main_guard("gen_data"):
         summary = run(job_from_config(cfg))

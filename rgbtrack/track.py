@@ -14,11 +14,12 @@ import json
 import hydra
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, main_guard
+from rgbtrack.config import CONF_DIR
+from rgbtrack.errors import main_guard
 from rgbtrack.infer.pipeline import run
 
 
-@hydra.main(config_path=CONF_DIR, config_name="track", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="track", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     with main_guard("track"):
         print(json.dumps(run(cfg)))

@@ -1,6 +1,7 @@
-# python -m rgbtrack.train model=refiner|scorer data=DIR out=RUNDIR size=cpu|full trainer=cpu|gpu|ddp
+# python -m rgbtrack.train model=refiner|scorer data=DIR out=RUNDIR size=cpu|full trainer=cpu|gpu|ddp renderer=mujoco|pyrender
 #   train.max_steps=N [any other key below]; a RUNDIR that holds a checkpoint is resumed.
 defaults:
+  - renderer: mujoco  # renders the crop cache and validation crops (part of the cache's key)
   - model: refiner
   - size: cpu
   - trainer: cpu
@@ -11,7 +12,6 @@ data: data/gen        # a gen_data BOP folder (train_pbr/)
 out: runs/${model.kind}
 seed: 0
 obj_ids: null         # objects to train on (BOP obj_id list); null = all in data
-renderer: mujoco      # backend that renders the crop cache and validation crops
 progress: true
 
 train:

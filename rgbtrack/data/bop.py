@@ -27,6 +27,7 @@ import trimesh
 from rgbtrack.data.io import read_image, write_bytes_atomic, write_image_atomic, write_json_atomic
 from rgbtrack.data.layouts import BOP_PATHS, BOP_RGB_EXTS, BOP_TRAIN_SPLIT, MM_PER_M
 from rgbtrack.errors import RgbtrackError
+from rgbtrack.geometry.masks import mask_box
 from rgbtrack.geometry.se3 import make_T
 
 # models_info fields that are lengths (converted mm <-> m).
@@ -110,11 +111,11 @@ def scene_dir(root: str | os.PathLike, split: str, scene_id: int) -> Path:
 
 def calc_2d_bbox(mask: np.ndarray) -> list[int]:
     """[x, y, w, h] of the True pixels of an (H, W) mask; w = x_max - x_min (bop_toolkit); [-1]*4 if empty."""
-    cols, rows = np.flatnonzero(mask.any(axis=0)), np.flatnonzero(mask.any(axis=1))
-    if len(cols) == 0:
+    box = mask_box(mask)
+    if box is None:
         return [-1, -1, -1, -1]
-    x0, y0 = int(cols[0]), int(rows[0])
-    return [x0, y0, int(cols[-1]) - x0, int(rows[-1]) - y0]
+    x0, y0, x1, y1 = (int(v) for v in box)
+    return [x0, y0, x1 - x0, y1 - y0]
 
 
 def calc_gt_info(mask: np.ndarray, mask_visib: np.ndarray, depth: np.ndarray) -> GTInfo:

@@ -25,9 +25,10 @@ import numpy as np
 import trimesh
 from scipy.spatial.distance import pdist
 
+from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import GEN_PATHS
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.geometry.se3 import inv_T
+from rgbtrack.geometry.se3 import inv_T, make_T
 from rgbtrack.geometry.symmetry import symmetry_transforms
 
 log = logging.getLogger(__name__)
@@ -73,9 +74,7 @@ class ObjectModel:
     @property
     def T_centred_user(self) -> np.ndarray:
         """(4, 4) maps points of the user's mesh frame (in metres) to the centred frame."""
-        T = np.eye(4)
-        T[:3, 3] = -self.offset
-        return T
+        return make_T(np.eye(3), -self.offset)
 
     @property
     def T_user_centred(self) -> np.ndarray:
@@ -279,8 +278,6 @@ def load_dataset_objects(data_dir: str | Path, split: str | None = None) -> Obje
     BOP models are those meshes recentred, so the model frame is their centred frame), else the dataset's
     PLY (vertex colours, mm; any placement: recentred here, with the offset kept).
     """
-    from rgbtrack.data.bop import BopDataset
-
     data_dir = Path(data_dir)
     ds = BopDataset(data_dir) if split is None else BopDataset(data_dir, split)
     infos = ds.models_info()

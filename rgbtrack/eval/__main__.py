@@ -16,8 +16,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, main_guard
+from rgbtrack.config import CONF_DIR
 from rgbtrack.data.io import write_json_atomic
+from rgbtrack.errors import main_guard
 from rgbtrack.eval.bop_results import evaluate_bop
 from rgbtrack.eval.report import write_report
 from rgbtrack.eval.sequences import evaluate
@@ -40,7 +41,7 @@ def run(cfg: DictConfig) -> dict:
     return {"out": str(cfg.out), **rounded}
 
 
-@hydra.main(config_path=CONF_DIR, config_name="eval", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     with main_guard("eval"):
         print(json.dumps(run(cfg)))

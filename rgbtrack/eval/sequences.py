@@ -44,6 +44,7 @@ from rgbtrack.data.objects import ObjectModel, load_object
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.eval import metrics
 from rgbtrack.geometry import pose_error
+from rgbtrack.geometry.masks import true_runs
 
 log = logging.getLogger(__name__)
 
@@ -313,15 +314,7 @@ def occlusion_runs(visib: np.ndarray, min_run: int = FULL_OCCLUSION_MIN_FRAMES) 
     visib: (N,). Returns [(start, end)] with end exclusive (the first visible frame after it, N when the
     sequence ends invisible).
     """
-    runs, start = [], None
-    for i, v in enumerate(np.append(np.asarray(visib, np.float64), 1.0)):
-        if v <= 0 and start is None:
-            start = i
-        elif v > 0 and start is not None:
-            if i - start >= min_run:
-                runs.append((start, i))
-            start = None
-    return runs
+    return true_runs(np.asarray(visib, np.float64) <= 0, min_run)
 
 
 def frames_to_recover(ok: np.ndarray, back: int, stop: int | None = None) -> int | None:

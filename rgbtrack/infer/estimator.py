@@ -17,6 +17,7 @@ import torch
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
+from rgbtrack.geometry.masks import mask_box
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 
@@ -64,11 +65,11 @@ class MaskStats:
 
 def mask_stats(mask: np.ndarray | None) -> MaskStats:
     """Area, box centre and box of a (H, W) bool mask; an empty or missing mask has area 0 and no centre."""
-    if mask is None or not mask.any():
+    box = None if mask is None else mask_box(mask)
+    if box is None:
         return MaskStats(0, None, None)
-    rows, cols = np.nonzero(mask)
-    box = np.array([cols.min(), rows.min(), cols.max(), rows.max()], np.float64)
-    return MaskStats(int(len(rows)), np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]), box)
+    box = box.astype(np.float64)
+    return MaskStats(int(np.count_nonzero(mask)), np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]), box)
 
 
 @dataclass

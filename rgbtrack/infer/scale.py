@@ -56,7 +56,7 @@ def scale_binary_search(registrar: Registrar, obs: Observation, obj: int, s_rang
     rgb_only = Observation(obs.rgb, obs.K, mask=obs.mask, source=obs.source)
     area = mask_stats(obs.mask).area
     lo, hi = np.log(s_range[0]), np.log(s_range[1])
-    R, trials, best = None, [], None
+    R, trials, best = registrar.grid(obj), [], None
     for _ in range(max_steps):
         s = float(np.exp((lo + hi) / 2))
         T, scores = registrar.refine_score(rgb_only, obj, registrar.hypotheses(rgb_only, z_d / s, R))

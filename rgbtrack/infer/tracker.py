@@ -304,7 +304,7 @@ class Tracker:
         """~``recovery_hypotheses`` poses at the mask centre and the predicted depth: the predicted
         rotation, the grid rotations nearest to it, and an even spread over the rest of the grid."""
         n = self.settings.recovery_hypotheses
-        R_grid = self.registrar.R_grid
+        R_grid = self.registrar.grid(self.obj)
         cos = np.einsum("nij,ij->n", R_grid, T_pred[:3, :3])  # trace(R_pred^T R_i): larger = closer
         near = np.argsort(-cos)[: (n - 1) // 2]
         rest = np.setdiff1d(np.arange(len(R_grid)), near)

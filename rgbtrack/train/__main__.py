@@ -17,11 +17,12 @@ import hydra
 import torch.distributed as dist
 from omegaconf import DictConfig
 
-from rgbtrack.cli import CONF_DIR, main_guard
+from rgbtrack.config import CONF_DIR
+from rgbtrack.errors import main_guard
 from rgbtrack.train.build import run
 
 
-@hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
         with main_guard("train"):

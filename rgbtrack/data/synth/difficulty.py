@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rgbtrack.geometry.masks import true_runs
+
 FAST_PX, FAST_DEG, FAST_RUN = 20.0, 8.0, 10
 OCCLUDED_RUN = 5
 OUTSIDE_FRACTION = 0.5
@@ -16,11 +18,7 @@ OUTSIDE_FRACTION = 0.5
 
 def longest_run(flags: np.ndarray) -> int:
     """Length of the longest run of True in a (F,) bool array."""
-    best = run = 0
-    for f in np.asarray(flags, bool):
-        run = run + 1 if f else 0
-        best = max(best, run)
-    return best
+    return max((b - a for a, b in true_runs(flags)), default=0)
 
 
 def sequence_difficulty(centre_px: np.ndarray, rot_deg: np.ndarray, visib: np.ndarray,
