@@ -119,10 +119,12 @@ def models_info_from_mesh(mesh: trimesh.Trimesh) -> dict:
     return info
 
 
-def symmetries_from_info(info: Mapping) -> np.ndarray:
+def symmetries_from_info(info: Mapping, max_step_rad: float = np.pi / 36) -> np.ndarray:
     """(S, 4, 4) symmetry transforms of one object's models_info **in metres** (``BopDataset.models_info``:
-    symmetries_discrete as (4, 4) arrays, symmetries_continuous as {axis, offset} in metres)."""
-    return symmetry_transforms(list(info.get("symmetries_discrete", [])), list(info.get("symmetries_continuous", [])))
+    symmetries_discrete as (4, 4) arrays, symmetries_continuous as {axis, offset} in metres); continuous
+    symmetries are discretised in steps of at most ``max_step_rad`` (5 deg, as FoundationPose)."""
+    return symmetry_transforms(list(info.get("symmetries_discrete", [])), list(info.get("symmetries_continuous", [])),
+                               max_step_rad)
 
 
 def with_symmetries(obj: ObjectModel, symmetries_user: np.ndarray) -> ObjectModel:
@@ -151,11 +153,21 @@ def guess_units(extents: np.ndarray) -> str:
     return min(UNIT_SCALE, key=lambda u: abs(np.log(diag * UNIT_SCALE[u] / TYPICAL_DIAG_M)))
 
 
+# File signatures of images that end up named like meshes (a texture renamed, a wrong download).
+_IMAGE_MAGIC = {b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"GIF8": "a GIF image",
+                b"BM": "a BMP image"}
+
+
 def _load_trimesh(path: Path) -> trimesh.Trimesh:
     if not path.exists():
         raise MeshError(f"{path}: mesh file not found")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (use one of {', '.join(MESH_SUFFIXES)})")
+    with open(path, "rb") as f:
+        head = f.read(8)
+    for magic, what in _IMAGE_MAGIC.items():
+        if head.startswith(magic):
+            raise MeshError(f"{path}: not a mesh, the file is {what}")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -163,7 +175,7 @@ def _load_trimesh(path: Path) -> trimesh.Trimesh:
     except Exception as e:  # trimesh raises many types for corrupt files; report one line
         raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or len(loaded.vertices) < 3:
-        raise MeshError(f"{path}: mesh has no faces")
+        raise MeshError(f"{path}: not a mesh, or a mesh with no faces (is it really a {path.suffix} file?)")
     if not np.isfinite(loaded.vertices).all():
         raise MeshError(f"{path}: mesh has non-finite vertex coordinates")
     return loaded

@@ -24,7 +24,7 @@ from rgbtrack.geometry.se3 import (
     rotation_angle,
     transform_points,
 )
-from rgbtrack.geometry.symmetry import symmetries_from_models_info, symmetry_transforms
+from rgbtrack.geometry.symmetry import symmetry_transforms
 
 __all__ = [
     "Intrinsics",
@@ -44,7 +44,6 @@ __all__ = [
     "rotation_6d_to_matrix",
     "rotation_angle",
     "rotation_grid",
-    "symmetries_from_models_info",
     "symmetry_transforms",
     "transform_points",
     "true_runs",

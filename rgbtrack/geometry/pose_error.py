@@ -2,7 +2,7 @@
 
 R: (3, 3), t: (3,) metres, pts: (P, 3) model points in the object frame (metres), K: (3, 3) pinhole
 intrinsics, symmetries: (S, 4, 4) object-frame transforms in metres, identity included, as produced by
-``rgbtrack.geometry.symmetry.symmetry_transforms`` / ``symmetries_from_models_info``. A symmetry T maps
+``rgbtrack.geometry.symmetry.symmetry_transforms`` (``ObjectModel.symmetries``). A symmetry T maps
 the model onto itself, so the ground-truth pose T_gt is equivalent to T_gt @ T for every T in the group.
 
 Definitions follow bop_toolkit (``bop_toolkit_lib/pose_error.py``, ``visibility.py``): ``add``/``adds``

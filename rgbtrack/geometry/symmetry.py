@@ -36,24 +36,3 @@ def symmetry_transforms(discrete, continuous, max_step_rad=np.pi / 36):
         # Rotate about the axis through `offset`, not through the origin: t = offset - R @ offset.
         T_cont += list(make_T(R, offset - R @ offset))
     return np.stack([Tc @ Td for Td in T_disc for Tc in T_cont])
-
-
-def symmetries_from_models_info(info, max_step_rad=np.pi / 36):
-    """symmetry_transforms of one object's entry of a BOP models_info.json (translations in mm).
-
-    info: dict with optional "symmetries_discrete" (lists of 16 numbers, row-major 4x4, mm) and
-    "symmetries_continuous" (dicts with "axis", "offset" in mm) -> (S, 4, 4) in metres.
-    """
-    discrete = []
-    for T in info.get("symmetries_discrete", []):
-        T = np.asarray(T, dtype=np.float64)
-        if T.size != 16:
-            raise ValueError(f"a BOP discrete symmetry must have 16 numbers, got {T.size}")
-        T = T.reshape(4, 4).copy()
-        T[:3, 3] /= 1000.0
-        discrete.append(T)
-    continuous = [
-        {"axis": sym["axis"], "offset": np.asarray(sym["offset"], dtype=np.float64) / 1000.0}
-        for sym in info.get("symmetries_continuous", [])
-    ]
-    return symmetry_transforms(discrete, continuous, max_step_rad)

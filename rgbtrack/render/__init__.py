@@ -8,8 +8,16 @@ from rgbtrack.render.types import Light, RenderOutput, SceneState
 BACKENDS = ("mujoco", "pyrender")
 
 
+def check_backend(backend: str) -> str:
+    """``backend`` if it names a renderer, else ConfigError (checked before long work starts)."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"renderer: unknown backend {backend!r} (use renderer={' or renderer='.join(BACKENDS)})")
+    return backend
+
+
 def make_renderer(backend: str = "mujoco", **kwargs) -> Renderer:
     """Build a renderer by backend name; kwargs go to its constructor."""
+    check_backend(backend)
     if backend == "mujoco":
         from rgbtrack.render.mujoco_backend import MujocoRenderer
 
@@ -18,10 +26,10 @@ def make_renderer(backend: str = "mujoco", **kwargs) -> Renderer:
         from rgbtrack.render.pyrender_backend import PyrenderRenderer
 
         return PyrenderRenderer(**kwargs)
-    raise ConfigError(f"renderer: unknown backend {backend!r} (use renderer={' or renderer='.join(BACKENDS)})")
+    raise AssertionError(backend)  # check_backend lists every backend
 
 
 __all__ = [
-    "BACKENDS", "Light", "RenderOutput", "Renderer", "SceneState", "default_lights", "gl_frustum",
+    "BACKENDS", "Light", "check_backend", "RenderOutput", "Renderer", "SceneState", "default_lights", "gl_frustum",
     "gl_projection", "make_renderer",
 ]

@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from rgbtrack.config import build, plain, value
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
-from rgbtrack.render import make_renderer
+from rgbtrack.render import check_backend, make_renderer
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
 from rgbtrack.train.losses import LOSS_NORMS
@@ -95,10 +95,11 @@ def run(cfg: DictConfig) -> dict:
     loop = build(LoopSettings, cfg.train, where="train")
     if loop.max_steps <= 0 or loop.batch_size <= 0:
         raise TrainError(f"train.max_steps and train.batch_size must be > 0, got {loop.max_steps}, {loop.batch_size}")
-    data = Path(cfg.data)
-    ds = check_data_dir(data)
     task, net, hyp = task_from_config(cfg)
     augment = build(AugmentSpec, cfg.augment, where="augment")
+    check_backend(str(cfg.renderer.backend))
+    data = Path(cfg.data)
+    ds = check_data_dir(data)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
     spec = cache_spec(cfg, task, hyp, train_scenes)
     lead = not dist.is_initialized() or dist.get_rank() == 0

@@ -7,9 +7,17 @@ import numpy as np
 import pytest
 import trimesh
 
-from rgbtrack.data.bop import BopDataset, BopSceneWriter, CameraInfo, GTPose, scene_dir, write_models
-from rgbtrack.data.objects import load_dataset_objects, models_info_from_mesh
-from rgbtrack.geometry.se3 import make_T
+from rgbtrack.data.bop import (
+    BopDataset,
+    BopSceneWriter,
+    CameraInfo,
+    GTPose,
+    models_info_from_mm,
+    scene_dir,
+    write_models,
+)
+from rgbtrack.data.objects import load_dataset_objects, models_info_from_mesh, symmetries_from_info
+from rgbtrack.geometry.se3 import make_T, transform_points
 from rgbtrack.render import make_renderer
 from rgbtrack.train.samples import CacheSpec, HypothesisSpec, Instance, render_item
 
@@ -99,3 +107,22 @@ def test_training_crops_are_drawn_where_the_object_is(bop_root, obj_id):
     assert iou > 0.9, f"the rendered crop misses the object (IoU {iou:.2f})"
     # the row's target is the pose of the centred mesh the renderer drew
     np.testing.assert_allclose(item["T_gt"][0], objects[obj_id].to_centred(frame.gts[gt_id].T_cam_obj), atol=1e-5)
+
+
+def test_models_info_converts_mm_to_m():
+    """A models_info.json entry (mm) read as BopDataset reads it: the symmetries come out in metres, once."""
+    lengths = {"diameter": 120.0, "min_x": -50.0, "min_y": -50.0, "min_z": -50.0, "size_x": 100.0,
+               "size_y": 100.0, "size_z": 100.0}
+    info = models_info_from_mm({
+        **lengths,
+        "symmetries_discrete": [[1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 50.0, 0, 0, 0, 1]],
+        "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [10.0, 0, 0]}],
+    })
+    S = symmetries_from_info(info, np.radians(30.0))
+    assert S.shape == (2 * 12, 4, 4)
+    np.testing.assert_allclose(S[12], [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.05], [0, 0, 0, 1]])
+    on_axis = np.array([[0.01, 0.0, z] for z in (-0.1, 0.0, 0.2)])
+    np.testing.assert_allclose(
+        transform_points(S[:12], on_axis), np.broadcast_to(on_axis, (12, 3, 3)), atol=1e-12
+    )
+    np.testing.assert_array_equal(symmetries_from_info(models_info_from_mm(lengths)), np.eye(4)[None])

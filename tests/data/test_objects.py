@@ -65,7 +65,7 @@ def test_bad_files(tmp_path, content, match):
 def test_no_faces(tmp_path):
     path = tmp_path / "points.obj"
     path.write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\n")
-    with pytest.raises(MeshError, match="points.obj: mesh has no faces"):
+    with pytest.raises(MeshError, match="points.obj: not a mesh, or a mesh with no faces"):
         load_object(path)
 
 
@@ -89,3 +89,18 @@ def test_diameter_matches_brute_force():
     pts = np.random.default_rng(0).normal(size=(300, 3))
     brute = np.linalg.norm(pts[:, None] - pts[None], axis=-1).max()
     assert mesh_diameter(pts) == pytest.approx(brute)
+
+
+def test_obj_with_a_latin1_comment_loads(tmp_path):
+    """Many exporters write comments in the OS's code page; trimesh decodes them with charset_normalizer."""
+    path = tmp_path / "latin.obj"
+    text = trimesh.exchange.obj.export_obj(trimesh.creation.box((0.1, 0.06, 0.04)))
+    path.write_bytes("# modèle créé à Montréal\n".encode("latin-1") + text.encode())
+    assert load_object(path, units="m").diameter == pytest.approx(np.linalg.norm([0.1, 0.06, 0.04]))
+
+
+def test_an_image_renamed_to_obj_is_not_a_mesh(tmp_path):
+    path = tmp_path / "texture.obj"
+    path.write_bytes(builtin_object("box").with_suffix(".png").read_bytes())
+    with pytest.raises(MeshError, match="texture.obj: not a mesh, the file is a PNG image"):
+        load_object(path, units="m")

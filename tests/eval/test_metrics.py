@@ -19,8 +19,8 @@ from rgbtrack.eval.metrics import (
     bop19_ar,
     recall,
 )
-from rgbtrack.eval.pose_error import add, adds, adi, mspd, mssd, re, te, vsd, vsd_render
-from rgbtrack.geometry.symmetry import symmetries_from_models_info, symmetry_transforms
+from rgbtrack.geometry.pose_error import add, adds, adi, mspd, mssd, re, te, vsd, vsd_render
+from rgbtrack.geometry.symmetry import symmetry_transforms
 
 I3 = np.eye(3)
 # Corners of a cube of side 0.1 m, centred on the object origin.
@@ -88,12 +88,12 @@ def test_re_degrees():
 
 def test_mssd_continuous_symmetry_with_offset():
     # A square centred at (0.1, 0, 0) in the object frame, symmetric about the z axis through that point
-    # (BOP models_info, mm). The estimate is the gt pose composed with a 45-deg turn about that axis: MSSD = 0
+    # (metres). The estimate is the gt pose composed with a 45-deg turn about that axis: MSSD = 0
     # (45 is a multiple of the 5-deg discretisation), and without symmetries it is the chord of 45 deg on
     # the corner radius 0.05 * sqrt(2): 2 * r * sin(22.5 deg).
     c = np.array([0.1, 0.0, 0.0])
     pts = SQUARE + c
-    syms = symmetries_from_models_info({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [100, 0, 0]}]})
+    syms = symmetry_transforms([], [{"axis": [0, 0, 1], "offset": c}])
     R_gt = Rotation.from_euler("xyz", [20, 30, -40], degrees=True).as_matrix()
     t_gt = np.array([0.05, -0.02, 0.8])
     R45 = Rotation.from_euler("z", 45, degrees=True).as_matrix()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from rgbtrack.geometry.se3 import rotation_angle, transform_points
-from rgbtrack.geometry.symmetry import symmetries_from_models_info, symmetry_transforms
+from rgbtrack.geometry.symmetry import symmetry_transforms
 
 FLIP_X = np.diag([1.0, -1.0, -1.0, 1.0])  # half turn about x
 
@@ -59,22 +59,6 @@ def test_discrete_and_continuous_combine_onto_a_cylinder():
     assert np.abs(moved[..., 2]).max() <= 0.05 + 1e-12
 
 
-def test_models_info_converts_mm_to_m():
-    info = {
-        "diameter": 120.0,
-        "symmetries_discrete": [[1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 50.0, 0, 0, 0, 1]],
-        "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [10.0, 0, 0]}],
-    }
-    S = symmetries_from_models_info(info, np.radians(30.0))
-    assert S.shape == (2 * 12, 4, 4)
-    np.testing.assert_allclose(S[12], [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.05], [0, 0, 0, 1]])
-    on_axis = np.array([[0.01, 0.0, z] for z in (-0.1, 0.0, 0.2)])
-    np.testing.assert_allclose(
-        transform_points(S[:12], on_axis), np.broadcast_to(on_axis, (12, 3, 3)), atol=1e-12
-    )
-    np.testing.assert_array_equal(symmetries_from_models_info({"diameter": 50.0}), np.eye(4)[None])
-
-
 def test_bad_inputs_raise_readable_errors():
     with pytest.raises(ValueError, match=r"discrete symmetry must have shape \(4, 4\), got \(3, 3\)"):
         symmetry_transforms([np.eye(3)], [])
@@ -84,5 +68,3 @@ def test_bad_inputs_raise_readable_errors():
         symmetry_transforms([], [{"axis": [0, 0, 1], "offset": [0, 0]}])
     with pytest.raises(ValueError, match="max_step_rad must be positive"):
         symmetry_transforms([], [], 0.0)
-    with pytest.raises(ValueError, match="16 numbers, got 9"):
-        symmetries_from_models_info({"symmetries_discrete": [list(range(9))]})
