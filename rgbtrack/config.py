@@ -39,6 +39,12 @@ def conf_defaults(rel: str, key: str = "") -> dict:
     return dict(node)
 
 
+def yaml_defaults(rel: str, key: str) -> dict:
+    """``conf_defaults`` with lists as tuples: the defaults of a settings class that is also built without Hydra
+    (``field(default=...)`` takes no lists), read from the YAML, so that is where they live."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in conf_defaults(rel, key).items()}
+
+
 def plain(node) -> Any:
     """An OmegaConf node (or anything else) as plain Python containers."""
     if isinstance(node, (DictConfig, ListConfig)):

@@ -48,6 +48,8 @@ kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_rot: 0.03
   r_trans: 0.005
   r_rot: 0.05
+  p0_vel: 0.01      # initial velocity uncertainty (m / frame), after a reset
+  p0_angvel: 0.05   # ... and angular (rad / frame)
 scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on the first frame
   mode: none        # none | depth (the paper: needs depth/) | distance (RGB only: give distance=) | size (diameter=)
   distance: null    # metres from the camera to the object centre in the first frame

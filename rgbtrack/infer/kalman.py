@@ -14,7 +14,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.config import yaml_defaults
 from rgbtrack.geometry.se3 import make_T
+
+_DEFAULTS = yaml_defaults("track.yaml", "kalman")  # conf/track.yaml is where the defaults live
 
 _T, _V, _PHI, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
@@ -57,12 +60,12 @@ class PoseKalman:
 
     def __init__(
         self,
-        q_trans: float = 0.005,
-        q_rot: float = 0.03,
-        r_trans: float = 0.005,
-        r_rot: float = 0.05,
-        p0_vel: float = 0.01,
-        p0_angvel: float = 0.05,
+        q_trans: float = _DEFAULTS["q_trans"],
+        q_rot: float = _DEFAULTS["q_rot"],
+        r_trans: float = _DEFAULTS["r_trans"],
+        r_rot: float = _DEFAULTS["r_rot"],
+        p0_vel: float = _DEFAULTS["p0_vel"],
+        p0_angvel: float = _DEFAULTS["p0_angvel"],
     ):
         for name, value in [
             ("q_trans", q_trans),

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rgbtrack.config import yaml_defaults
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
 from rgbtrack.geometry.se3 import make_T
@@ -46,21 +47,24 @@ class Registration:
     seconds: float = 0.0
 
 
+_DEFAULTS = yaml_defaults("track.yaml", "register")
+
+
 @dataclass
 class RegisterSettings:
     """Search settings (metres). iterations: refine iterations per round; first_iterations: area_search's
     full-grid round (its ``keep`` best are then refined ``iterations`` more times before the depth
     rounds); max_rounds: depth rounds at most; samples: depths of depth_sampling; tol: the stop tolerance
-    on z."""
+    on z. Defaults: the ``register`` node of conf/track.yaml."""
 
-    method: str = "area_search"
-    z_range: tuple[float, float] = (0.2, 2.0)
-    iterations: int = 2
-    first_iterations: int = 1
-    keep: int = 8
-    max_rounds: int = 8
-    samples: int = 8
-    tol: float = 0.01
+    method: str = _DEFAULTS["method"]
+    z_range: tuple[float, float] = _DEFAULTS["z_range"]
+    iterations: int = _DEFAULTS["iterations"]
+    first_iterations: int = _DEFAULTS["first_iterations"]
+    keep: int = _DEFAULTS["keep"]
+    max_rounds: int = _DEFAULTS["max_rounds"]
+    samples: int = _DEFAULTS["samples"]
+    tol: float = _DEFAULTS["tol"]
 
     def __post_init__(self):
         if self.method not in METHODS:

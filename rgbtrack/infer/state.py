@@ -27,11 +27,16 @@ from enum import Enum
 
 import numpy as np
 
+from rgbtrack.config import yaml_defaults
+
 
 class TrackState(str, Enum):
     TRACKING = "tracking"
     LOST = "lost"
     RECOVERING = "recovering"
+
+
+_DEFAULTS = yaml_defaults("track.yaml", "thresholds")
 
 
 @dataclass(frozen=True)
@@ -44,12 +49,13 @@ class LossThresholds:
         theta2: largest relative area gap |A_mask - A_render| / max(A_render, 1).
         max_dist_3d: metres; largest distance between the pose's translation and the mask's 3D centre
             (only tested when depth gives that distance).
+    Defaults: the ``thresholds`` node of conf/track.yaml.
     """
 
-    min_mask_area: int = 40
-    theta1_px: float = 50.0
-    theta2: float = 0.5
-    max_dist_3d: float = 0.1
+    min_mask_area: int = _DEFAULTS["min_mask_area"]
+    theta1_px: float = _DEFAULTS["theta1_px"]
+    theta2: float = _DEFAULTS["theta2"]
+    max_dist_3d: float = _DEFAULTS["max_dist_3d"]
 
     def __post_init__(self):
         for name in ("min_mask_area", "theta1_px", "theta2", "max_dist_3d"):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rgbtrack.config import yaml_defaults
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
@@ -29,6 +30,9 @@ from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
 
 INPUT_MODES = ("zero", "last_depth")
+
+
+_DEFAULTS = yaml_defaults("track.yaml", "track")  # conf/track.yaml is where the defaults live
 
 
 @dataclass
@@ -43,16 +47,16 @@ class TrackSettings:
     this many frames on the filter alone its velocity is dropped (the pose holds still); area_depth_gain: the
     fraction (in log depth) of the mask-area depth correction applied to each tracked pose (0 = off)."""
 
-    iterations: int = 1
-    start: str = "prediction"
-    input: str = "zero"
+    iterations: int = _DEFAULTS["iterations"]
+    start: str = _DEFAULTS["start"]
+    input: str = "zero"  # input and recovery are what python -m rgbtrack.track's mode= sets
     recovery: bool = True
-    recovery_hypotheses: int = 20
-    recovery_iterations: int = 1
-    recovery_depth_rounds: int = 2
-    score_frames: bool = False
-    max_coast_frames: int = 5
-    area_depth_gain: float = 0.5
+    recovery_hypotheses: int = _DEFAULTS["recovery_hypotheses"]
+    recovery_iterations: int = _DEFAULTS["recovery_iterations"]
+    recovery_depth_rounds: int = _DEFAULTS["recovery_depth_rounds"]
+    score_frames: bool = _DEFAULTS["score_frames"]
+    max_coast_frames: int = _DEFAULTS["max_coast_frames"]
+    area_depth_gain: float = _DEFAULTS["area_depth_gain"]
 
     def __post_init__(self):
         if self.input not in INPUT_MODES:

@@ -24,6 +24,8 @@ KINDS = ("refiner", "scorer")
 
 
 BUNDLE_FILE = "bundle.pt"  # what a training run writes into its folder
+# Network arguments that bundles saved before they existed lack, and the value those networks were built with.
+LEGACY_NET = {"positions": "1d"}
 
 
 class BundleError(RgbtrackError):
@@ -127,8 +129,8 @@ def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, Mo
     entries = {}
     for kind, e in raw.get("models", {}).items():
         try:
-            entry = ModelEntry(kind=e["kind"], net=e["net"], inputs=e["inputs"], state_dict=e["state_dict"],
-                               provenance=e.get("provenance", {}))
+            entry = ModelEntry(kind=e["kind"], net={**LEGACY_NET, **e["net"]}, inputs=e["inputs"],
+                               state_dict=e["state_dict"], provenance=e.get("provenance", {}))
             digest = e["sha256"]
         except (KeyError, TypeError) as err:
             raise BundleError(f"{path}: {kind} entry is incomplete (missing {err})") from None

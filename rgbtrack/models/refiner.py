@@ -71,7 +71,7 @@ class RefineNet(nn.Module):
         rot_rep: str = "axis_angle",
         heads: int = 4,
         dropout: float = 0.0,
-        positions: str = "1d",
+        positions: str = "2d",
     ):
         super().__init__()
         rot_dim = _rot_dim(rot_rep)

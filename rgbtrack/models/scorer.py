@@ -17,7 +17,7 @@ class ScoreNet(nn.Module):
     """
 
     def __init__(self, width: float = 1.0, in_channels: int = 6, heads: int = 4, dropout: float = 0.0,
-                 positions: str = "1d"):
+                 positions: str = "2d"):
         super().__init__()
         self.encoder = PairEncoder(width, in_channels, positions)
         dim = self.encoder.dim

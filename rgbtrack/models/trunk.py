@@ -78,7 +78,7 @@ class PairEncoder(nn.Module):
     code: over the row-major token index ("1d", FoundationPose's) or over row and column ("2d").
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "1d"):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d"):
         super().__init__()
         if positions not in POSITIONS:
             raise ValueError(f"positions must be one of {list(POSITIONS)}, got {positions!r}")

@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from rgbtrack.config import build, plain, value
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
+from rgbtrack.models.bundle import LEGACY_NET
 from rgbtrack.render import check_backend, make_renderer
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
@@ -57,9 +58,9 @@ def task_from_config(cfg: DictConfig):
     inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
               "depth_input": value(m, "depth_input", bool), "validity": value(m, "validity", bool),
               "min_depth": value(m, "min_depth", float)}
-    # A config recorded before positions existed trained the 1d code.
+    # A config recorded by an older bundle may lack positions: its network was built with LEGACY_NET's.
     net = {"width": value(cfg.size, "width", float), "in_channels": 7 if inputs["validity"] else 6,
-           "heads": value(m, "heads", int), "positions": str(m.get("positions", "1d"))}
+           "heads": value(m, "heads", int), "positions": str(m.get("positions", LEGACY_NET["positions"]))}
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(value(m, "rot_normalizer_deg", float))),
                       trans_rep=m.trans_rep)

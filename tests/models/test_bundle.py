@@ -14,7 +14,7 @@ INPUTS = {"crop_size": 64, "crop_ratio": 1.2, "depth_input": False, "validity": 
 
 def _entry(kind: str, seed: int = 0) -> ModelEntry:
     torch.manual_seed(seed)
-    net = {"width": 0.125, "in_channels": 6, "heads": 2}
+    net = {"width": 0.125, "in_channels": 6, "heads": 2, "positions": "2d"}
     if kind == "refiner":
         net["rot_rep"] = "axis_angle"
     model = build_net(kind, net)
@@ -31,6 +31,11 @@ def test_round_trip_keeps_weights_and_settings(tmp_path):
     assert not model.training
     for k, v in e.state_dict.items():
         assert torch.equal(model.state_dict()[k], v), k
+    # a bundle saved before the positional code was a setting built the 1d code: it loads as such
+    old = ModelEntry(kind="refiner", net={k: v for k, v in e.net.items() if k != "positions"}, inputs=INPUTS,
+                     state_dict=e.state_dict)
+    save_bundle(tmp_path / "old.pt", {"refiner": old})
+    assert load_bundle(tmp_path / "old.pt")["refiner"].net["positions"] == "1d"
 
 
 def test_export_joins_a_refiner_run_and_a_scorer_run(tmp_path):
