@@ -12,15 +12,16 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE, split_keys
+from rgbtrack.data.layouts import DEMO_PATHS, GEN_PATHS, TrackOutput
 
 WRONG_SCALE = 3.0
 # method -> (track overrides, on the scaled copies?)
@@ -41,12 +42,13 @@ def _run(module: str, *args: str) -> None:
 def scaled_copy(seq: Path, dst: Path, factor: float) -> None:
     """The sequence with its mesh scaled by ``factor`` (frames linked, not copied)."""
     dst.mkdir(parents=True, exist_ok=True)
+    mesh_name = DEMO_PATHS["mesh_dir"]
     for child in seq.iterdir():
-        if child.name != "mesh" and not (dst / child.name).exists():
+        if child.name != mesh_name and not (dst / child.name).exists():
             (dst / child.name).symlink_to(child.resolve(), target_is_directory=child.is_dir())
-    mesh_dir = dst / "mesh"
+    mesh_dir = dst / mesh_name
     if not mesh_dir.is_dir():
-        shutil.copytree(seq / "mesh", mesh_dir)
+        shutil.copytree(seq / mesh_name, mesh_dir)
         obj = next(mesh_dir.glob("*.obj"))
         mesh = trimesh.load(obj, force="mesh")
         mesh.apply_scale(factor)
@@ -57,22 +59,24 @@ def main(argv: list[str]) -> None:
     args, rest = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "out": "reports/ablation", "n": "2", "seed": "0"})
     out = Path(args["out"])
     data = out / "data"
-    if not (data / "sequences").is_dir():
+    if not (data / GEN_PATHS["sequences"]).is_dir():
         _run("rgbtrack.gen_data", f"n={args['n']}", "mode=sequence", "object_set=box", f"seed={args['seed']}",
              f"out={data}", "progress=false")
-    seqs = sorted((data / "sequences").iterdir())
+    seqs = sorted((data / GEN_PATHS["sequences"]).iterdir())
     for seq in seqs:
         scaled_copy(seq, out / "scaled" / seq.name, WRONG_SCALE)
     for method, (overrides, scaled) in METHODS.items():
         for seq in seqs:
             src = out / "scaled" / seq.name if scaled else seq
             dst = out / "pred" / method / seq.name
+            # overwrite: a rerun of the script tracks into the same folders again
             _run("rgbtrack.track", f"seq={src}", f"bundle={args['bundle']}", f"out={dst}", "units=m",
-                 "progress=false", *overrides, *rest)
-            if (dst / "scale.json").is_file():
-                info = json.loads((dst / "scale.json").read_text())
-                info["true_scale"] = 1.0 / WRONG_SCALE
-                (dst / "scale.json").write_text(json.dumps(info, indent=1))
+                 "overwrite=true", "progress=false", *overrides, *rest)
+            # The ground truth the tracker does not know: the factor that undoes the copy's scaling.
+            track = TrackOutput(dst)
+            scale = track.read_scale()
+            if scale is not None:
+                track.write_scale(replace(scale, true_scale=1.0 / WRONG_SCALE if scaled else 1.0))
     _run("rgbtrack.eval", f"pred={out / 'pred'}", f"gt={data}", f"out={out / 'report'}")
     for table in ("table_tracking.md", "table_recovery.md", "table_scale.md"):
         path = out / "report" / table

@@ -3,7 +3,10 @@
 The raw loop renders exactly what gen_data rendered (same meshes, poses, lights; the same passes: rgb,
 depth, per-object masks) with no sampling, physics, compositing or writing. Last line: ``ratio X``.
 
-    python scripts/bench_gen_data.py [--n 200] [--renderer mujoco|pyrender]
+    python scripts/bench_gen_data.py [--n 200] [--renderer mujoco|pyrender] [--scene default|small|near]
+
+The job is the one ``python -m rgbtrack.gen_data`` builds (conf/gen_data.yaml: the demo objects, the
+renderer group's backend and arguments, the scene group's ranges), written to a temporary folder.
 """
 
 from __future__ import annotations
@@ -15,20 +18,23 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbtrack.cli import builtin_object
+from rgbtrack.cli import compose
 from rgbtrack.data.synth import job as gen
-from rgbtrack.data.synth.scenes import SceneConfig, scene_rng, training_scene
+from rgbtrack.data.synth.scenes import scene_rng, training_scene
+from rgbtrack.gen_data import job_from_config
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--renderer", default="mujoco")
+    ap.add_argument("--renderer", default="mujoco", help="conf/renderer group option")
+    ap.add_argument("--scene", default="default", help="conf/scene group option")
     args = ap.parse_args()
-    objects = [builtin_object(n) for n in ("box", "can", "bottle")]
     with tempfile.TemporaryDirectory() as tmp:
-        job = gen.GenJob(n=args.n, out=Path(tmp) / "gen", objects=objects, units="m", renderer=args.renderer,
-                         scene=SceneConfig(), progress=False)
+        # one worker: gen_data then renders in this process, whose pool and renderer are re-used below
+        job = job_from_config(compose("gen_data", [
+            f"n={args.n}", f"out={Path(tmp) / 'gen'}", "object_set=demo", f"renderer={args.renderer}",
+            f"scene={args.scene}", "workers=1", "progress=false"]))
         t0 = time.perf_counter()
         summary = gen.run(job)
         t_gen = time.perf_counter() - t0

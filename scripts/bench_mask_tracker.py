@@ -23,8 +23,9 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from rgbtrack.data.bop import BOP_PATHS, BopDataset, scene_dir
+from rgbtrack.data.bop import BopDataset, scene_dir
 from rgbtrack.data.demo_layout import DemoSequence
+from rgbtrack.data.layouts import BOP_PATHS, GEN_PATHS, GEN_SPLIT
 from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.infer.mask_tracker import ColorMaskTracker
 
@@ -53,7 +54,6 @@ def _args(argv: list[str]) -> tuple[dict, dict]:
 
 def _gt_mask(sdir: Path, key: str, im_id: int) -> np.ndarray:
     return cv2.imread(str(sdir / BOP_PATHS[key].format(im_id=im_id, gt_id=0)), cv2.IMREAD_GRAYSCALE) > 0
-
 
 
 def run_sequence(seq: DemoSequence, gt_dir: Path, kwargs: dict, prior: str, shift: int, verbose: bool) -> dict:
@@ -86,9 +86,10 @@ def main(argv: list[str]) -> None:
     cv2.setNumThreads(int(args["threads"]))
     root = Path(args["seqs"])
     results = []
-    for scene_id in BopDataset(root, split="test").scene_ids():
-        seq = DemoSequence(root / "sequences" / f"{scene_id:06d}")
-        r = run_sequence(seq, scene_dir(root, "test", scene_id), kwargs, args["prior"], int(args["shift"]),
+    split = GEN_SPLIT["sequence"]
+    for scene_id in BopDataset(root, split=split).scene_ids():
+        seq = DemoSequence(root / GEN_PATHS["sequence"].format(scene_id=scene_id))
+        r = run_sequence(seq, scene_dir(root, split, scene_id), kwargs, args["prior"], int(args["shift"]),
                          args["verbose"] == "1")
         results.append(r)
         print(f"{scene_id:06d}  iou {r['iou']:.3f}  seen {r['seen']:.3f} of {r['visible']} visible  "

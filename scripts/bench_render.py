@@ -18,6 +18,7 @@ import numpy as np
 
 def _bench(backend: str, n_frames: int) -> dict:
     from rgbtrack.cli import builtin_object
+    from rgbtrack.config import build, conf_defaults
     from rgbtrack.data.objects import load_object
     from rgbtrack.data.synth.assets import build_pool
     from rgbtrack.data.synth.scenes import SceneConfig, scene_rng, training_scene
@@ -26,14 +27,15 @@ def _bench(backend: str, n_frames: int) -> dict:
 
     objects = [load_object(builtin_object(n), units="m") for n in ("box", "can", "bottle")]
     pool = build_pool(objects, np.random.default_rng(0))
-    cfg = SceneConfig()
+    cfg = build(SceneConfig, conf_defaults("scene/default.yaml"), where="scene")
     frames = []
     scene = 0
     while len(frames) < n_frames:
         frames += list(training_scene(pool, cfg, scene_rng(0, scene), cfg.images_per_scene))
         scene += 1
     frames = frames[:n_frames]
-    r = make_renderer(backend)
+    # the backend with the arguments its conf/renderer option gives it (what gen_data and training use)
+    r = make_renderer(backend, **(conf_defaults(f"renderer/{backend}.yaml").get("args") or {}))
     r.set_meshes([p.mesh for p in pool])
     r.render(frames[0].state, mask_ids=frames[0].target_ids, amodal=True)
     t0 = time.perf_counter()

@@ -19,8 +19,9 @@ import numpy as np
 import torch
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
+from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.infer.pipeline import build_estimator, build_tracker
 from rgbtrack.infer.sources import open_input
-from rgbtrack.track import build_estimator, build_tracker
 
 STAGES = ("filter", "render", "mask_tracker", "networks", "checks", "recovery")
 
@@ -54,9 +55,10 @@ def main(argv):
         if not seq:
             subprocess.run([sys.executable, "-m", "rgbtrack.gen_data", "n=1", "mode=sequence", "object_set=box",
                             f"out={tmp}/data", "progress=false"], check=True, stdout=subprocess.DEVNULL)
-            seq = f"{tmp}/data/sequences/000000"
+            seq = f"{tmp}/data/{GEN_PATHS['sequence'].format(scene_id=0)}"
         cfg = compose("track", [f"seq={seq}", f"bundle={args['bundle']}", f"out={tmp}/out", *overrides])
-        inp = open_input(seq, units="m" if not args["seq"] else cfg.units)
+        inp = open_input(seq, units="m" if not args["seq"] else str(cfg.units), obj_id=int(cfg.obj_id),
+                         mesh=cfg.mesh)
         frames = [inp.rgb(i) for i in range(len(inp))]
         est = build_estimator(cfg, inp)
         h, w = frames[0].shape[:2]

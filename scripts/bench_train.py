@@ -20,43 +20,43 @@ import numpy as np
 import torch
 
 from rgbtrack.cli import compose
+from rgbtrack.config import build, value
 from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.render import make_renderer
-from rgbtrack.train.__main__ import cache_spec, task_from_config
 from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.build import cache_spec, task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
 from rgbtrack.train.samples import (
+    CacheSpec,
     build_cache,
     cache_nbytes,
     check_data_dir,
     list_instances,
     load_cache,
-    load_dataset_objects,
-    object_symmetries,
     render_item,
     split_scenes,
 )
 from rgbtrack.train.tasks import make_batch
 
 
-def _live_step_seconds(trainer: Trainer, data: Path, spec, cfg, steps: int) -> float:
+def _live_step_seconds(trainer: Trainer, data: Path, spec: CacheSpec, steps: int) -> float:
     """Seconds a step takes when its crop pairs are rendered from the frames instead of read from the cache."""
     ds = BopDataset(data)
     instances = list_instances(ds, list(spec.scene_ids), None if spec.obj_ids is None else list(spec.obj_ids),
                                spec.min_visib)
     objects = load_dataset_objects(data)
-    renderer = make_renderer(cfg.renderer)
-    renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
-    syms = object_symmetries(ds)
+    renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))  # as build_cache makes it
+    renderer.set_meshes(objects.meshes)
     rng = np.random.default_rng(0)
     n = trainer.items_per_step
     t0 = time.perf_counter()
     for _ in range(steps):
         items = []
-        for k in rng.choice(len(instances), n, replace=False):
+        for k in rng.choice(len(instances), n, replace=len(instances) < n):
             inst = instances[k]
             frame = ds.read_frame(inst.scene_id, inst.im_id)
-            items.append(render_item(renderer, objects, syms[inst.obj_id], frame, inst, spec, rng))
+            items.append(render_item(renderer, objects, frame, inst, spec, rng))
         rows = {key: np.stack([it[key] for it in items]) for key in items[0] if items[0][key] is not None}
         batch = make_batch(rows, np.arange(n), trainer.task.inputs, trainer.augment, torch.Generator(),
                            trainer.device)
@@ -75,16 +75,17 @@ def main(argv: list[str]) -> None:
     cfg = compose("train", overrides)
     task, net, hyp = task_from_config(cfg)
     data = Path(cfg.data)
-    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), float(cfg.cache.val_fraction))
-    cache_dir = build_cache(data, cache_spec(cfg, task, hyp, train_scenes), cfg.renderer, progress=False)
+    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), value(cfg.cache, "val_fraction", float))
+    spec = cache_spec(cfg, task, hyp, train_scenes)
+    cache_dir = build_cache(data, spec, progress=False)
     meta = json.loads((cache_dir / "meta.json").read_text())
     t0 = time.perf_counter()
     cache = load_cache(cache_dir)
     load_s = time.perf_counter() - t0
-    hw = init_distributed(Hardware(**{**cfg.trainer, "distributed": False}))
-    loop = LoopSettings(**{**cfg.train, "max_steps": 10**6})
-    augment = AugmentSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
-    trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, int(cfg.seed), progress=False)
+    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer", distributed=False))
+    loop = build(LoopSettings, cfg.train, where="train", max_steps=10**6)
+    augment = build(AugmentSpec, cfg.augment, where="augment")
+    trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, value(cfg, "seed", int), progress=False)
 
     for _ in range(5):  # warm-up: allocator, autotuning, first-touch of the cache pages
         trainer.train_step()
@@ -93,7 +94,7 @@ def main(argv: list[str]) -> None:
         trainer.train_step()
     full = (time.perf_counter() - t0) / steps
 
-    live = _live_step_seconds(trainer, data, cache_spec(cfg, task, hyp, train_scenes), cfg, steps)
+    live = _live_step_seconds(trainer, data, spec, steps)
 
     batch = trainer.batch_at(trainer.step)
     for _ in range(5):

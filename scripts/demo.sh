@@ -18,13 +18,14 @@ start=$(date +%s)
   train.batch_size=24
 "$PY" -m rgbtrack.export refiner="$RUNS/refiner" scorer="$RUNS/scorer" out="$RUNS/bundle.pt"
 "$PY" -m rgbtrack.gen_data n=1 mode=sequence out="$DATA/sequences" object_set=box seed=1
+# overwrite=true: a rerun of the demo tracks into the same folders again (track refuses a non-empty out=)
 for b in "$RUNS/bundle.pt" rgbtrack/assets/bundles/box_cpu.pt; do
   name=$([ "$b" = "$RUNS/bundle.pt" ] && echo demo || echo shipped)
   "$PY" -m rgbtrack.track seq="$DATA/sequences/sequences/000000" bundle="$b" out="$RUNS/track/$name/000000" \
-    units=m video=true
+    units=m video=true overwrite=true
 done
 "$PY" -m rgbtrack.track seq="$DATA/sequences/sequences/000000" bundle="$RUNS/bundle.pt" \
-  out="$RUNS/track/demo_untrained/000000" units=m untrained=true
+  out="$RUNS/track/demo_untrained/000000" units=m untrained=true overwrite=true
 "$PY" -m rgbtrack.eval pred="$RUNS/track" gt="$DATA/sequences" out="$RUNS/eval"
 echo "demo: $(( $(date +%s) - start )) s; overlay video: $RUNS/track/demo/000000/overlay.mp4"
 cat "$RUNS/eval/table_tracking.md"

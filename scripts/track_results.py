@@ -21,10 +21,11 @@ import numpy as np
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.layouts import GEN_PATHS, GEN_SPLIT, TrackOutput
 from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
+from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
 from rgbtrack.infer.sources import open_input
-from rgbtrack.track import build_estimator, build_tracker, run_sequence
 
 RUNS = {"rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False), "no_recovery": ("no_recovery", False),
         "depth": ("depth", False), "untrained": ("rgbtrack", True)}
@@ -49,11 +50,11 @@ def main(argv):
     args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
                                         "modes": ",".join(RUNS), "out": ""})
     data = Path(args["data"])
-    if not (data / "sequences").is_dir():
+    if not (data / GEN_PATHS["sequences"]).is_dir():
         subprocess.run([sys.executable, "-m", "rgbtrack.gen_data", f"n={args['n']}", "mode=sequence",
                         "object_set=box", f"out={data}", "progress=false"], check=True)
-    seq_dirs = sorted((data / "sequences").iterdir())[: int(args["n"])]
-    ds = BopDataset(data, "test")
+    seq_dirs = sorted((data / GEN_PATHS["sequences"]).iterdir())[: int(args["n"])]
+    ds = BopDataset(data, GEN_SPLIT["sequence"])
     gts = find_gt(data)
     results = {}
     est_cache = {}
@@ -72,7 +73,9 @@ def main(argv):
             def collect(i, res, tracker, masks=masks):
                 masks.append(tracker.last_mask)
 
-            summary = run_sequence(build_tracker(cfg, inp, est, mode), inp, Path(cfg.out), mode == "depth",
+            # overwrite: a rerun of the script tracks into the same folders again
+            out = TrackOutput.create(Path(cfg.out), overwrite=True)
+            summary = run_sequence(build_tracker(cfg, inp, est, mode), inp, out, MODES[mode]["depth"],
                                    progress=False, on_frame=collect)
             r = evaluate(gts[sd.name], Path(cfg.out), masks, ds, int(sd.name), est.objects[0])
             r.update({"fps": summary["fps"], "register_s": summary["register_s"]})

@@ -25,15 +25,16 @@ import torch
 from omegaconf import OmegaConf
 
 from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
-from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.models.bundle import build_net, load_bundle
+from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
-from rgbtrack.train.__main__ import task_from_config
-from rgbtrack.train.samples import list_instances, load_dataset_objects, split_scenes
-from rgbtrack.train.tasks import load_val_frames, pose_error_table, pose_errors
+from rgbtrack.train.build import task_from_config
+from rgbtrack.train.samples import list_instances, split_scenes
+from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, pose_errors
 
 
 def _args(argv: list[str]) -> dict:
@@ -49,7 +50,17 @@ def _untrained(entry, seed: int = 0) -> torch.nn.Module:
     return build_net(entry.kind, entry.net).eval()
 
 
-def scorer_table(refiner, scorers: dict, frames, iterations: int, ok_deg: float = 15.0) -> dict:
+def renderer_from_config(cfg: dict):
+    """The renderer a bundle's recorded train config names: the ``renderer`` group ({backend, args}), or the
+    plain backend name that configs recorded before the group existed hold."""
+    r = cfg["renderer"]
+    if isinstance(r, str):
+        return make_renderer(r)
+    return make_renderer(str(r["backend"]), **(r.get("args") or {}))
+
+
+def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: list[ValFrame], iterations: int,
+                 ok_deg: float = 15.0) -> dict:
     R_grid = rotation_grid()
     picks = {name: [] for name in [*scorers, "oracle"]}
     t0 = time.perf_counter()
@@ -57,11 +68,12 @@ def scorer_table(refiner, scorers: dict, frames, iterations: int, ok_deg: float 
         rows, cols = np.nonzero(f.mask)
         uv = np.array([(cols.min() + cols.max()) / 2.0, (rows.min() + rows.max()) / 2.0])
         t_guess = backproject(uv[None], np.array([f.T_gt[2, 3]]), f.K)[0]
-        T = refiner(f).refine(f.rgb, f.K, make_T(R_grid, np.broadcast_to(t_guess, (len(R_grid), 3))), iterations)
+        grid = make_T(R_grid, np.broadcast_to(t_guess, (len(R_grid), 3)))
+        T = refiner.refine([f.target(grid)], iterations)[0]
         rot = np.array([pose_errors(Ti, f)[1] for Ti in T])
         picks["oracle"].append(rot.min())
         for name, sc in scorers.items():
-            picks[name].append(rot[int(np.argmax(sc(f).score(f.rgb, f.K, T)))])
+            picks[name].append(rot[int(np.argmax(sc.score(f.target(T))))])
     sec = (time.perf_counter() - t0) / len(frames)
     return {name: {"within_15deg": float(np.mean(np.array(v) < ok_deg)), "median_rot_deg": float(np.median(v))}
             for name, v in picks.items()} | {"seconds_per_case": round(sec, 2)}
@@ -96,12 +108,8 @@ def main(argv: list[str]) -> None:
     _, val_scenes = split_scenes(ds.scene_ids(), cfg["cache"]["val_fraction"])
     objects = load_dataset_objects(data)
     inst = list_instances(ds, val_scenes, cfg["obj_ids"], cfg["cache"]["min_visib"])
-    renderer = make_renderer(cfg["renderer"])
-    renderer.set_meshes([objects[i].mesh for i in sorted(objects)])
-
-    def wrap(cls, model, entry):
-        return lambda f: cls(model, renderer, f.obj_id - 1, objects[f.obj_id].radius, entry.inputs)
-
+    renderer = renderer_from_config(cfg)
+    renderer.set_meshes(objects.meshes)
     er, es = entries["refiner"], entries["scorer"]
     nets = {"refiner": {"trained": er.build(), "untrained": _untrained(er)},
             "scorer": {"trained": es.build(), "untrained": _untrained(es)}}
@@ -122,8 +130,8 @@ def main(argv: list[str]) -> None:
     frames = load_val_frames(ds, inst, objects, int(args["n_score"])) if int(args["n_score"]) > 0 else []
     result["grid_cases"] = len(frames)
     if frames:
-        refiner = wrap(PoseRefiner, nets["refiner"]["trained"], er)
-        scorers = {k: wrap(PoseScorer, m, es) for k, m in nets["scorer"].items()}
+        refiner = PoseRefiner(nets["refiner"]["trained"], renderer, er.inputs)
+        scorers = {k: PoseScorer(m, renderer, es.inputs) for k, m in nets["scorer"].items()}
         result["scorer_grid"] = scorer_table(refiner, scorers, frames, int(args["register_iterations"]))
     print(json.dumps(result, indent=1))
     r, g = result["refiner"], result["scorer_groups"]
