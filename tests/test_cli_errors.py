@@ -95,3 +95,10 @@ def test_a_non_editable_install_finds_its_configs(tmp_path):
     probe = subprocess.run([sys.executable, "-c", "import rgbtrack; print(rgbtrack.__file__)"], cwd=work,
                            capture_output=True, text=True, env=env)
     assert Path(probe.stdout.strip()).is_relative_to(site)
+
+
+@pytest.mark.parametrize("renderer", ["mujoco", "pyrender"])
+def test_gen_data_prints_only_json(tmp_path, renderer):
+    """Both backends: the summary line alone on stdout (pyrender's teardown used to print after it)."""
+    proc = run_cli("gen_data", "n=2", "scene=small", f"renderer={renderer}", f"out={tmp_path}", "progress=false")
+    assert [json.loads(line)["made"] for line in proc.stdout.strip().splitlines()] == [2]

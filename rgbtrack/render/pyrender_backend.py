@@ -7,6 +7,8 @@ matrix makes any K, including a crop's, render exactly.
 
 from __future__ import annotations
 
+import atexit
+
 import numpy as np
 import pyrender
 import pyrender.renderer
@@ -22,10 +24,13 @@ _OFFSCREEN = None
 
 
 def _offscreen() -> pyrender.OffscreenRenderer:
-    """One offscreen renderer per process, never deleted (its delete() terminates the EGL display)."""
+    """One offscreen renderer per process, deleted only at exit (its delete() terminates the EGL display)."""
     global _OFFSCREEN
     if _OFFSCREEN is None:
         _OFFSCREEN = pyrender.OffscreenRenderer(640, 480)
+        # Left to the garbage collector, PyOpenGL frees it during interpreter teardown and prints its handler
+        # table to stdout, after an entry point's JSON line.
+        atexit.register(_OFFSCREEN.delete)
     return _OFFSCREEN
 
 
@@ -97,4 +102,5 @@ class PyrenderRenderer(Renderer):
         flags = pyrender.RenderFlags.NONE if rgb else pyrender.RenderFlags.DEPTH_ONLY
         out = self._r.render(self._scene, flags=flags)
         color, depth = (out if rgb else (None, out))
-        return color, depth.astype(np.float32)
+        # pyrender hands out views of its read buffer (read-only); callers composite backgrounds in place
+        return (None if color is None else np.array(color)), depth.astype(np.float32)

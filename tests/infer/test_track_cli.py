@@ -10,7 +10,8 @@ import pytest
 import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE
-from rgbtrack.data.demo_layout import read_pose
+from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.layouts import read_pose
 from tests.conftest import run_cli
 
 
@@ -37,8 +38,19 @@ def test_track_writes_a_pose_for_every_frame(box_data, box_seq, tmp_path):
 
 
 def test_track_reads_a_bop_scene(box_data, tmp_path):
+    """A BOP scene as input: one pose per image, named by its im_id, in the BOP model's frame (mm PLY)."""
     _track(box_data / "test" / "000000", tmp_path / "bop", "mode=no_recovery")
-    assert len(list((tmp_path / "bop" / "ob_in_cam").glob("*.txt"))) > 10
+    ds = BopDataset(box_data, "test")
+    im_ids = ds.im_ids(0)
+    poses = sorted((tmp_path / "bop" / "ob_in_cam").glob("*.txt"))
+    assert [p.stem for p in poses] == [f"{i:06d}" for i in im_ids]
+    K = ds.camera(0, im_ids[0]).K
+    for i in im_ids[:4]:  # before the fast motion: the object's centre where the ground truth has it
+        # (in the image, within 20 px: the dataset's PLY has vertex colours only, and registration with it
+        # is worse than with the textured mesh, by 11 px and 13 cm in depth on frame 0 when measured)
+        T, G = read_pose(poses[i]), ds.gt(0, i)[0].T_cam_obj
+        uv = [(K @ x)[:2] / (K @ x)[2] for x in (T[:3, 3], G[:3, 3])]
+        assert np.linalg.norm(uv[0] - uv[1]) < 20.0, i
 
 
 @pytest.fixture
