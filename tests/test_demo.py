@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from rgbtrack.cli import SHIPPED_BUNDLE
 from tests.conftest import run_cli
 
 
-def test_quick_path_with_the_shipped_bundle(tmp_path):
-    data, runs = tmp_path / "quick", tmp_path / "runs"
-    # The README's three commands, on a shorter sequence (smooth, fast, a full occlusion, smooth).
-    run_cli("gen_data", "n=1", "mode=sequence", "object_set=box", f"out={data}", "progress=false",
-            "scene.segments=[[smooth,8],[fast,10],[occlusion,8],[smooth,8]]")
+@pytest.mark.slow
+def test_quick_path_with_the_shipped_bundle(sequence_data, tmp_path):
+    runs = tmp_path / "runs"
+    # The README's three commands, on a shorter sequence (smooth, fast, a full occlusion, smooth): gen_data's
+    # run is the session's shared one (tests/conftest.py SEQUENCES["box"]).
+    data = sequence_data("box")
     run_cli("track", f"seq={data / 'sequences' / '000000'}", f"bundle={SHIPPED_BUNDLE}",
             f"out={runs / 'quick' / '000000'}", "units=m", "video=true", "progress=false")
     run_cli("eval", f"pred={runs / 'quick'}", f"gt={data}", f"out={runs / 'eval'}")

@@ -22,6 +22,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import ModelEntry, build_net, save_bundle
 from rgbtrack.models.info import count_parameters, describe
 from rgbtrack.train.augment import AugmentSpec
@@ -30,13 +31,17 @@ from rgbtrack.train.tasks import make_batch
 log = logging.getLogger(__name__)
 
 
-class TrainError(ValueError):
+class TrainError(RgbtrackError):
     """The run cannot start or resume as asked."""
 
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """cfg.train: steps, optimiser and schedule, and how often to log, validate and checkpoint."""
+    """cfg.train: steps, optimiser and schedule, and how often to log, validate and checkpoint.
+
+    A checkpoint is written every ``ckpt_every`` steps and also once ``ckpt_minutes`` of wall time have passed
+    since the last one (0 or less: by steps only), so a run killed before its first ``ckpt_every`` resumes.
+    """
 
     max_steps: int
     batch_size: int
@@ -48,6 +53,7 @@ class LoopSettings:
     log_every: int = 20
     val_every: int = 500
     ckpt_every: int = 500
+    ckpt_minutes: float = 5.0
     image_every: int = 500
     keep_checkpoints: int = 3
 
@@ -238,6 +244,8 @@ class Trainer:
 
         lead = self.rank == 0
         resumed = self.resume()
+        if lead and not resumed:
+            log.info("no checkpoint in %s: starting from step 0", self.ckpt_dir)
         tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step) if lead else None
         if lead:
             crop = self.task.inputs["crop_size"]
@@ -249,6 +257,7 @@ class Trainer:
         bar = tqdm(total=self.loop.max_steps, initial=self.step, desc=f"train {self.task.kind}", unit="step",
                    disable=not (lead and self.progress))
         t0, s0 = time.perf_counter(), self.step
+        last_ckpt = t0
         while self.step < self.loop.max_steps:
             logs = self.train_step()
             bar.update(1)
@@ -274,8 +283,10 @@ class Trainer:
                 if is_best:
                     self.best = {"step": self.step, **self.last_val}
                 log.info("step %d val %s", self.step, {k: round(v, 4) for k, v in self.last_val.items()})
-            if self.step % self.loop.ckpt_every == 0 or done or is_best:
+            by_time = self.loop.ckpt_minutes > 0 and time.perf_counter() - last_ckpt >= 60 * self.loop.ckpt_minutes
+            if self.step % self.loop.ckpt_every == 0 or done or is_best or by_time:
                 self.save_checkpoint(best=is_best)
+                last_ckpt = time.perf_counter()
         bar.close()
         if self.world > 1:
             dist.barrier()

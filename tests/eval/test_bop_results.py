@@ -7,7 +7,8 @@ import json
 import pytest
 
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.eval.bop_results import BopResultsError, read_bop_results
+from rgbtrack.data.layouts import LayoutError, read_bop_results
+from rgbtrack.eval.bop_results import MIN_VISIB
 from tests.conftest import run_cli
 
 
@@ -20,13 +21,12 @@ def _csv(path, rows):
 
 
 @pytest.fixture(scope="module")
-def small_seq(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bop_seq")
-    run_cli("gen_data", "n=1", "mode=sequence", "object_set=box", "scene=small", f"out={out}", "progress=false",
-            "scene.segments=[[smooth,6]]")
-    return out
+def small_seq(sequence_data):
+    """The session's scene=small box sequence (44 frames, 160x120: a full occlusion, leaving the frame)."""
+    return sequence_data("small_box")
 
 
+@pytest.mark.slow
 def test_perfect_and_partly_missing_results(small_seq, tmp_path):
     ds = BopDataset(small_seq, "test")
     rows = [(0, i, g.obj_id, g.T_cam_obj) for i in ds.im_ids(0) for g in ds.gt(0, i)]
@@ -42,13 +42,16 @@ def test_perfect_and_partly_missing_results(small_seq, tmp_path):
     _csv(tmp_path / "half.csv", far)
     run_cli("eval", f"pred={tmp_path / 'half.csv'}", f"gt={small_seq}", f"out={tmp_path / 'h'}")
     half = json.loads((tmp_path / "h" / "metrics.json").read_text())["bop19"]
-    n_even = sum(1 for _, i, _, _ in rows if i % 2 == 0)
-    assert half["ar"] == pytest.approx(n_even / len(rows), abs=0.02)
+    # The targets: instances at least 10 % visible (the sequence's full occlusion and its exit are not).
+    targets = [i for i in ds.im_ids(0) for info in ds.gt_info(0, i) if info.visib_fract >= MIN_VISIB]
+    assert half["targets"] == perfect["targets"] == len(targets) < len(rows)
+    n_even = sum(1 for i in targets if i % 2 == 0)
+    assert half["ar"] == pytest.approx(n_even / len(targets), abs=0.02)
 
 
 def test_broken_results_are_refused(tmp_path):
     (tmp_path / "bad.csv").write_text("scene_id,im_id,obj_id,score,R,t,time\n0,0,1,1.0,1 2 3,0 0 0,0\n")
-    with pytest.raises(BopResultsError, match="row 2 is not a BOP result"):
+    with pytest.raises(LayoutError, match="row 2 is not a BOP result"):
         read_bop_results(tmp_path / "bad.csv")
-    with pytest.raises(BopResultsError, match="results file not found"):
+    with pytest.raises(LayoutError, match="results file not found"):
         read_bop_results(tmp_path / "none.csv")

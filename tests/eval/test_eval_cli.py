@@ -9,15 +9,8 @@ import numpy as np
 import pytest
 
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.demo_layout import read_pose, write_pose
-from rgbtrack.eval.sequences import (
-    find_methods,
-    frames_to_recover,
-    occlusion_end,
-    occlusion_runs,
-    read_scale,
-    read_track_states,
-)
+from rgbtrack.data.layouts import LayoutError, TrackOutput, read_pose, write_pose
+from rgbtrack.eval.sequences import find_methods, frames_to_recover, occlusion_runs
 from tests.conftest import run_cli
 
 SHIFT_M = 0.0105  # off the 1 mm AUC grid, under 0.1 x the box's 114 mm diameter
@@ -28,11 +21,9 @@ LATE = 3  # frames the "late" method needs after the last full occlusion
 
 
 @pytest.fixture(scope="module")
-def gen(tmp_path_factory):
+def gen(sequence_data):
     """gen_data's sequence output of the box: sequences/000000 (44 frames, 160x120) and the BOP copy test/."""
-    out = tmp_path_factory.mktemp("eval_gen")
-    run_cli("gen_data", "n=1", "mode=sequence", "object_set=box", "scene=small", f"out={out}", "progress=false")
-    return out
+    return sequence_data("small_box")
 
 
 def _gt_poses(gen) -> list[np.ndarray]:
@@ -155,6 +146,7 @@ def test_tables_and_plots(evaluated):
     assert not list(out.rglob(".tmp-*"))
 
 
+@pytest.mark.slow
 def test_single_output_folder_and_one_method_layout(gen, pred, tmp_path):
     # pred = one tracker output, gt = one sequence folder (without the BOP copy): the method is named after
     # pred's parent
@@ -181,6 +173,7 @@ def _fails(tmp_path, *args) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_bad_inputs_give_one_line_errors(gen, pred, tmp_path):
     assert str(tmp_path / "nope") in _fails(tmp_path, f"pred={pred}", f"gt={tmp_path / 'nope'}")
     bad = tmp_path / "pred" / "000000"
@@ -197,14 +190,15 @@ def test_bad_inputs_give_one_line_errors(gen, pred, tmp_path):
 
 def test_library_helpers(tmp_path):
     vis = np.array([1, 0, 0, 0, 0, 0, 1, 1, 0, 0, 1] + [0] * 6)
-    assert occlusion_runs(vis) == [(1, 6), (11, 17)]  # the 2-frame gap is no full occlusion
-    assert occlusion_end(vis) == 6  # the run that lasts to the end has no return
+    # the 2-frame gap is no full occlusion; the run that lasts to the end ends at len(vis) (no return)
+    assert occlusion_runs(vis) == [(1, 6), (11, 17)]
     ok = np.array([1, 0, 0, 0, 0, 0, 0, 0, 1, 1], bool)
     assert frames_to_recover(ok, 6) == 2 and frames_to_recover(ok, 6, stop=8) is None
-    assert read_track_states(tmp_path / "none.csv", 3) is None and read_scale(tmp_path / "none.json") is None
+    out = TrackOutput(tmp_path)  # no track_log.csv, no scale.json
+    assert out.read_states() is None and out.read_scale() is None
     (tmp_path / "scale.json").write_text('{"true_scale": 2}')
-    with pytest.raises(ValueError, match="scale.json"):
-        read_scale(tmp_path / "scale.json")
+    with pytest.raises(LayoutError, match="scale.json"):
+        out.read_scale()
     (tmp_path / "p" / "a" / "ob_in_cam").mkdir(parents=True)
     (tmp_path / "p" / "eval").mkdir()  # the evaluation's own output inside pred is skipped
     assert find_methods(tmp_path / "p", ["a"], exclude=[tmp_path / "p" / "eval"]) == {"p": {"a": tmp_path / "p" / "a"}}

@@ -8,22 +8,17 @@ import pytest
 from rgbtrack.cli import SHIPPED_BUNDLE
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
-from rgbtrack.data.mesh import load_object
+from rgbtrack.data.objects import load_object, symmetries_from_info
 from rgbtrack.geometry.se3 import inv_T
 from rgbtrack.infer.estimator import PoseEstimator
 from rgbtrack.train.perturb import symmetric_rotation_error
-from tests.conftest import run_cli
-
-# 34 frames: smooth, fast, a full occlusion, smooth again.
-SEGMENTS = "scene.segments=[[smooth,8],[fast,10],[occlusion,8],[smooth,8]]"
 
 
 @pytest.fixture(scope="session")
-def box_data(tmp_path_factory):
-    """gen_data's sequence mode: DIR/sequences/000000 (demo layout) and DIR/test/000000 (BOP)."""
-    out = tmp_path_factory.mktemp("box_seq")
-    run_cli("gen_data", "n=1", "mode=sequence", "object_set=box", SEGMENTS, f"out={out}", "progress=false")
-    return out
+def box_data(sequence_data):
+    """gen_data's 640x480 box sequence (34 frames: smooth, fast, a full occlusion, smooth): DIR/sequences/000000
+    (demo layout) and DIR/test/000000 (BOP); shared with the other test modules (tests/conftest.py)."""
+    return sequence_data("box")
 
 
 @pytest.fixture(scope="session")
@@ -56,9 +51,7 @@ def gt_centred(seq: DemoSequence, obj, i: int) -> np.ndarray:
 @pytest.fixture(scope="session")
 def box_symmetries(box_data):
     """(S, 4, 4) symmetry transforms of the box, from the dataset's models_info."""
-    from rgbtrack.train.samples import object_symmetries
-
-    return object_symmetries(BopDataset(box_data, "test"))[1]
+    return symmetries_from_info(BopDataset(box_data, "test").models_info()[1])
 
 
 def rot_err_deg(R: np.ndarray, R_gt: np.ndarray, symmetries: np.ndarray) -> float:

@@ -23,7 +23,6 @@ from rgbtrack.infer.mask_tracker import (
     XMemMaskTracker,
     make_mask_tracker,
 )
-from tests.conftest import run_cli
 
 SEEN_PX = 40  # a mask smaller than this means "not seen"
 # Measured on this sequence (gen_data seed 0): mean IoU 0.82 over its 22 frames with >= 40 visible px; the bound
@@ -33,10 +32,9 @@ REFIND_FRAMES = 3  # frames after the object comes back within which it must be 
 
 
 @pytest.fixture(scope="module")
-def small_seq(tmp_path_factory):
+def small_seq(sequence_data):
     """(frames, first mask, gt visible masks, gt amodal masks) of a scene=small box sequence."""
-    out = tmp_path_factory.mktemp("mask_seq")
-    run_cli("gen_data", "n=1", "mode=sequence", "object_set=box", "scene=small", f"out={out}", "progress=false")
+    out = sequence_data("small_box")
     seq = DemoSequence(out / "sequences" / "000000")
     bop = BopDataset(out, split="test")
     frames = [bop.read_frame(0, i) for i in range(len(seq))]

@@ -14,19 +14,32 @@ def _first(box_seq, depth=False):
     return Observation(box_seq.rgb(0), box_seq.K, mask=box_seq.mask(0), depth=box_seq.depth(0) if depth else None)
 
 
-@pytest.mark.parametrize("method", ["area_search", "binary_search"])
+@pytest.mark.parametrize("method", ["area_search", pytest.param("binary_search", marks=pytest.mark.slow)])
 def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_object, box_symmetries, method):
     # A coarse 42-rotation grid keeps the binary search short; the search starts far from the true depth
     # (mid-range 1.1 m for the binary search, the mean-silhouette guess for the area search).
     grid = Registrar(estimator).R_grid[::6]
     reg = Registrar(estimator, RegisterSettings(method=method, z_range=(0.2, 2.0)), R_grid=grid)
-    res = reg(_first(box_seq), 0)
-    T_gt = gt_centred(box_seq, box_object, 0)
-    assert abs(res.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.05 * T_gt[2, 3]
-    assert abs(res.trials[0][0] - T_gt[2, 3]) > 0.05 * T_gt[2, 3] or method == "area_search"
-    assert np.linalg.norm(res.T_cam_obj[:2, 3] - T_gt[:2, 3]) < 0.02
+    obs = _first(box_seq)
+    res = reg(obs, 0)
+    t_gt = gt_centred(box_seq, box_object, 0)[:3, 3]
+    z_gt = t_gt[2]
+    assert abs(res.T_cam_obj[2, 3] - z_gt) < 0.05 * z_gt
+    assert np.linalg.norm(res.T_cam_obj[:2, 3] - t_gt[:2]) < 0.02
+    if method == "binary_search":
+        assert abs(res.trials[0][0] - z_gt) > 0.05 * z_gt  # its first round, at mid-range, is far off
+    else:
+        # Its start, the depth at which the mesh's mean silhouette has the mask's area, is off (measured 9 %)...
+        z_start = np.sqrt(reg.mean_area_1m(obs, 0) / obs.mask.sum())
+        assert abs(z_start - z_gt) > 0.05 * z_gt, z_start
+        # ... and its rounds move it and converge at the true depth, where the best pose's silhouette has the
+        # mask's area (they stop when z would move < tol = 1 cm: an area within 4 % at 0.5 m).
+        z_last, area_ratio = res.trials[-1]
+        assert len(res.trials) > 1, res.trials
+        assert abs(z_last - z_gt) < 0.05 * z_gt and abs(area_ratio - 1) < 0.05, res.trials
 
 
+@pytest.mark.slow
 def test_trained_weights_register_better_than_untrained(estimator, untrained_estimator, box_seq, box_object,
                                                         box_symmetries):
     T_gt = gt_centred(box_seq, box_object, 0)
@@ -38,6 +51,7 @@ def test_trained_weights_register_better_than_untrained(estimator, untrained_est
     assert errs["trained"][0] < errs["untrained"][0] and errs["trained"][1] < errs["untrained"][1], errs
 
 
+@pytest.mark.slow
 def test_depth_sampling_and_with_depth(estimator, box_seq, box_object):
     T_gt = gt_centred(box_seq, box_object, 0)
     grid = Registrar(estimator).R_grid[::6]

@@ -4,8 +4,8 @@ import re
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.rotations import uniform_so3
 from rgbtrack.geometry.se3 import axis_angle_to_matrix, make_T
 from rgbtrack.models import (
     PairEncoder,
@@ -37,7 +37,7 @@ def _pair(n, size, channels=6):
 
 def _poses(n, rng):
     """Random input poses and ground truths 15 deg (about a random axis) and a few cm away."""
-    T_in = torch.as_tensor(make_T(uniform_so3(n, rng), rng.normal(size=(n, 3)) * 0.1 + [0, 0, 0.6]))
+    T_in = torch.as_tensor(make_T(Rotation.random(n, rng=rng).as_matrix(), rng.normal(size=(n, 3)) * 0.1 + [0, 0, 0.6]))
     axis = rng.normal(size=(n, 3))
     dR = axis_angle_to_matrix(axis / np.linalg.norm(axis, axis=1, keepdims=True) * math.radians(15))
     R_gt = torch.as_tensor(dR) @ T_in[:, :3, :3]
@@ -62,8 +62,8 @@ def test_scorenet_output_shape_and_group_check():
     # Bounded chunks of pairs through the per-pair layers give the same logits in eval mode.
     net.eval()
     A, B = _pair(6, 64)
-    with torch.no_grad():
-        torch.testing.assert_close(net(A, B, group_size=6, chunk=4), net(A, B, group_size=6))
+    with torch.no_grad():  # other batch sizes may take other kernels: equal up to rounding, not bit for bit
+        torch.testing.assert_close(net(A, B, group_size=6, chunk=4), net(A, B, group_size=6), atol=1e-4, rtol=1e-4)
 
 
 def test_crop_size_not_divisible_by_8_raises():
@@ -220,16 +220,34 @@ def test_flops_count_attention_and_leave_model_state():
     assert "groups of 3" in describe(ScoreNet(width=0.25), 64, 6, group_size=3)
 
 
-def _adam_step(net, loss_fn):
+def _adam_steps(net, loss_fn, steps: int = 8, may_be_zero: tuple[str, ...] = ()):
+    """Adam steps on one fixed batch: finite gradients, every parameter with a gradient moves, the loss falls.
+
+    ``may_be_zero`` names parameters whose gradient is zero in exact arithmetic (in floats it is exactly zero
+    on some CPUs, a rounding residue on others): they may or may not move, and nothing else may have a zero
+    gradient.
+    """
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    before = [p.detach().clone() for p in net.parameters()]
-    loss = loss_fn()
-    loss.backward()
-    assert torch.isfinite(loss)
-    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
-    opt.step()
-    changed = [not torch.equal(b, p) for b, p in zip(before, net.parameters(), strict=True)]
-    assert all(changed)
+    params = dict(net.named_parameters())
+    before = {k: p.detach().clone() for k, p in params.items()}
+    losses = []
+    for i in range(steps):
+        opt.zero_grad(set_to_none=True)
+        loss = loss_fn()
+        loss.backward()
+        assert torch.isfinite(loss)
+        losses.append(float(loss.detach()))
+        if i == 0:
+            assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in params.values())
+            moving = {k for k, p in params.items() if p.grad.count_nonzero() > 0}
+            assert set(params) - moving <= set(may_be_zero), sorted(set(params) - moving)
+            opt.step()
+            # Adam (no weight decay) moves exactly the parameters with a non-zero gradient.
+            changed = {k for k, p in params.items() if not torch.equal(before[k], p)}
+            assert changed == moving, sorted(changed ^ moving)
+        else:
+            opt.step()
+    assert losses[-1] < losses[0], losses
 
 
 @pytest.mark.parametrize("rot_rep", ["axis_angle", "6d"])
@@ -237,19 +255,22 @@ def test_refinenet_adam_step_through_apply_refine(rot_rep):
     net = RefineNet(width=0.25, rot_rep=rot_rep)
     T_in, T_gt = _poses(2, np.random.default_rng(4))
     T_in, T_gt = T_in.float(), T_gt.float()
+    A, B = _pair(2, 64)
 
     def loss():
-        T_new = apply_refine(T_in, net(*_pair(2, 64)), 0.1, rot_rep, ROT_NORMALIZER)
+        T_new = apply_refine(T_in, net(A, B), 0.1, rot_rep, ROT_NORMALIZER)
         return (T_new - T_gt).square().sum()
 
-    _adam_step(net, loss)
+    _adam_steps(net, loss)
 
 
 def test_scorenet_adam_step():
     net = ScoreNet(width=0.25)
     target = torch.tensor([0, 1])
+    A, B = _pair(4, 64)
 
     def loss():
-        return torch.nn.functional.cross_entropy(net(*_pair(4, 64), group_size=2), target)
+        return torch.nn.functional.cross_entropy(net(A, B, group_size=2), target)
 
-    _adam_step(net, loss)
+    # A softmax over a group ignores a shift shared by its logits: the logit layer's bias has a zero gradient.
+    _adam_steps(net, loss, may_be_zero=("logit.bias",))

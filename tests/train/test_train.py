@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -14,7 +16,7 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rgbtrack.models.bundle import load_bundle
-from rgbtrack.train.__main__ import task_from_config
+from rgbtrack.train.build import task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
 from rgbtrack.train.samples import load_cache
 from rgbtrack.train.tasks import make_batch
@@ -56,6 +58,7 @@ def tiny_runs(tiny_data, tmp_path_factory):
     return runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(RUNS))
 def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_runs, kind):
     out, res = tiny_runs[kind]
@@ -74,6 +77,7 @@ def test_training_lowers_the_loss_and_ends_with_a_bundle(tiny_runs, kind):
     assert kind == "scorer" or "val/before_after" in images
 
 
+@pytest.mark.slow
 def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, tiny_data, tmp_path):
     bundle = tmp_path / "both.pt"
     run_cli("export", f"refiner={tiny_runs['refiner'][0]}", f"scorer={tiny_runs['scorer'][0]}", f"out={bundle}")
@@ -88,7 +92,7 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
     assert sum(b["cases"] for b in bins) == res["cases"] > 0  # each case in one bin
 
 
-def _trainer(tiny_data, run_dir, steps, with_depth=False):
+def _trainer(tiny_data, run_dir, steps, with_depth=False, **loop):
     cfg = compose_config("train", [f"data={tiny_data}", *TINY, f"train.max_steps={steps}", "train.batch_size=4"])
     task, net, _ = task_from_config(cfg)
     def refiner_caches():
@@ -100,8 +104,8 @@ def _trainer(tiny_data, run_dir, steps, with_depth=False):
         run_cli("train", f"data={tiny_data}", f"out={run_dir}-cache", f"model.depth_input={with_depth}",
                 "train.max_steps=1", "train.batch_size=4", *TINY)
     cache_dir = refiner_caches()[0]
-    loop = LoopSettings(max_steps=steps, batch_size=4, lr=1e-3, warmup_steps=2, ckpt_every=3, log_every=1,
-                        val_every=100, image_every=100)
+    loop = LoopSettings(**{"max_steps": steps, "batch_size": 4, "lr": 1e-3, "warmup_steps": 2, "ckpt_every": 3,
+                           "log_every": 1, "val_every": 100, "image_every": 100, **loop})
     return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
                    progress=False)
 
@@ -125,12 +129,55 @@ def test_resume_continues_bit_for_bit(tiny_data, tmp_path):
     assert all(torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"]) for i in sa)
 
 
+def _killed_at(trainer, step, monkeypatch):
+    """Make ``trainer.fit()`` die (KeyboardInterrupt, like a kill) when it starts step ``step``."""
+    real = trainer.train_step
+
+    def train_step():
+        if trainer.step == step:
+            raise KeyboardInterrupt
+        return real()
+
+    monkeypatch.setattr(trainer, "train_step", train_step)
+
+
+@pytest.mark.parametrize("ckpt_minutes", [1e-9, 0.0])
+def test_run_killed_before_ckpt_every_resumes_from_its_wall_time_checkpoint(tiny_data, tmp_path, monkeypatch,
+                                                                            caplog, ckpt_minutes):
+    # ckpt_every is never reached; a (tiny) ckpt_minutes checkpoints after every step, 0 turns that off.
+    run_dir = tmp_path / "r"
+    first = _trainer(tiny_data, run_dir, 6, ckpt_every=1000, ckpt_minutes=ckpt_minutes)
+    _killed_at(first, 3, monkeypatch)
+    with caplog.at_level(logging.INFO, logger="rgbtrack.train.loop"), pytest.raises(KeyboardInterrupt):
+        first.fit()
+    assert f"no checkpoint in {run_dir / 'checkpoints'}: starting from step 0" in caplog.text
+    assert (run_dir / "checkpoints" / "last.pt").is_file() == (ckpt_minutes > 0)
+    if not ckpt_minutes:
+        return
+    caplog.clear()
+    second = _trainer(tiny_data, run_dir, 6, ckpt_every=1000, ckpt_minutes=ckpt_minutes)
+    with caplog.at_level(logging.INFO, logger="rgbtrack.train.loop"):
+        assert second.fit()["step"] == 6
+    assert "resumed at step 3" in caplog.text and "no checkpoint" not in caplog.text
+    assert load_bundle(run_dir / "bundle.pt")["refiner"].provenance["steps"] == 6
+
+
+def test_loop_settings_defaults_are_the_train_configs():
+    # conf/train.yaml's train node is what users see; LoopSettings' defaults must say the same
+    cfg = compose_config("train", [])
+    defaults = {f.name: f.default for f in dataclasses.fields(LoopSettings) if f.default is not dataclasses.MISSING}
+    assert {k: cfg.train[k] for k in defaults} == defaults
+    assert set(cfg.train) == {f.name for f in dataclasses.fields(LoopSettings)}
+
+
+@pytest.mark.slow
 def test_cli_resumes_a_run_and_refuses_a_run_of_another_kind(tiny_data, tmp_path):
     out = tmp_path / "r"
     args = (f"data={tiny_data}", f"out={out}", "train.batch_size=4", *TINY)
-    run_cli("train", "train.max_steps=3", *args)
+    proc = run_cli("train", "train.max_steps=3", *args)  # logs go to stderr, stdout holds the result
+    assert f"no checkpoint in {out / 'checkpoints'}: starting from step 0" in proc.stderr
     proc = run_cli("train", "train.max_steps=5", *args)
-    assert "resumed at step 3" in proc.stdout + proc.stderr
+    assert "resumed at step 3" in proc.stderr and "no checkpoint" not in proc.stderr
     assert load_bundle(out / "bundle.pt")["refiner"].provenance["steps"] == 5
     bad = run_cli("train", "model=scorer", "train.max_steps=2", *args, check=False)
     assert bad.returncode != 0 and "holds a refiner run" in bad.stderr and "Traceback" not in bad.stderr
@@ -139,16 +186,19 @@ def test_cli_resumes_a_run_and_refuses_a_run_of_another_kind(tiny_data, tmp_path
     assert bad.returncode != 0 and "corrupt checkpoint" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_missing_data_is_one_line_error(tmp_path):
     bad = run_cli("train", f"data={tmp_path / 'nope'}", f"out={tmp_path / 'r'}", check=False)
     assert bad.returncode != 0 and "data folder not found" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
     bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'r'}", "model.loss.norm=huber", check=False)
     assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
@@ -163,7 +213,7 @@ def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
     assert load_bundle(out / "bundle.pt")["refiner"].provenance["samples_seen"] == 32
 
 
-@pytest.mark.parametrize("depth_input", [False, True])
+@pytest.mark.parametrize("depth_input", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_observed_xyz_is_zero_without_depth(tiny_data, tmp_path, depth_input):
     trainer = _trainer(tiny_data, tmp_path / "r", 1, with_depth=depth_input)
     inputs = {**trainer.task.inputs, "depth_input": depth_input}
@@ -189,6 +239,7 @@ def test_every_model_and_size_config_builds_its_network(kind, size, lo, hi):
     assert task.inputs["crop_size"] == (128 if size == "cpu" else 160)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error shown without a GPU")
 def test_gpu_trainer_without_gpu_is_one_line_error(tiny_data, tmp_path):
     bad = run_cli("train", "trainer=gpu", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)

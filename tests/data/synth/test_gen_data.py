@@ -12,7 +12,7 @@ import pytest
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
-from rgbtrack.data.mesh import load_object
+from rgbtrack.data.objects import load_object
 from rgbtrack.data.synth.job import run
 from rgbtrack.gen_data import job_from_config
 from tests.conftest import REPO, compose_config, run_cli
@@ -57,6 +57,7 @@ def test_bop_output_is_consistent(small_gen, tmp_path):
     assert n_frames == 12
 
 
+@pytest.mark.slow
 def test_same_seed_same_images_any_workers_or_shards(small_gen, tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     base = ["scene=small", "progress=false", "n=15", "seed=5"]
@@ -71,6 +72,7 @@ def test_same_seed_same_images_any_workers_or_shards(small_gen, tmp_path):
     assert _digest(other)["train_pbr/000000/rgb/000000.jpg"] != da["train_pbr/000000/rgb/000000.jpg"]
 
 
+@pytest.mark.slow
 def test_resume_after_kill_completes_without_duplicates(tmp_path):
     ref, out = tmp_path / "ref", tmp_path / "out"
     base = ["scene=small", "progress=false", "n=40", "seed=1", "scene.images_per_scene=4"]
@@ -113,6 +115,7 @@ def test_sequence_mode_is_hard_and_in_demo_layout(small_gen, tmp_path):
     assert np.allclose(demo.K, bop.camera(0, 0).K)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -129,6 +132,7 @@ def test_bad_input_one_line_error(tmp_path, args, message):
     assert not (tmp_path / "o" / "train_pbr").exists()
 
 
+@pytest.mark.slow
 def test_mm_mesh_declared_as_m_and_unwritable_out(tmp_path):
     import trimesh
 
