@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from rgbtrack.cli import SHIPPED_BUNDLE
-from rgbtrack.data.mesh import load_object
+from rgbtrack.data.objects import load_object
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size

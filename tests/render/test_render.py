@@ -15,7 +15,7 @@ from scipy.ndimage import binary_dilation
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.cli import builtin_object
-from rgbtrack.data.mesh import load_object
+from rgbtrack.data.objects import load_object
 from rgbtrack.geometry.crop import crop_K, crop_window
 from rgbtrack.render import SceneState, default_lights, make_renderer
 
