@@ -21,6 +21,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from rgbtrack.config import yaml_defaults
 from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import ModelEntry, build_net, save_bundle
@@ -35,37 +36,42 @@ class TrainError(RgbtrackError):
     """The run cannot start or resume as asked."""
 
 
+_LOOP = yaml_defaults("train.yaml", "train")  # the YAML is where the defaults live
+_CPU = yaml_defaults("trainer/cpu.yaml", "")
+
+
 @dataclass(frozen=True)
 class LoopSettings:
     """cfg.train: steps, optimiser and schedule, and how often to log, validate and checkpoint.
 
     A checkpoint is written every ``ckpt_every`` steps and also once ``ckpt_minutes`` of wall time have passed
     since the last one (0 or less: by steps only), so a run killed before its first ``ckpt_every`` resumes.
+    Defaults: the ``train`` node of conf/train.yaml.
     """
 
-    max_steps: int
-    batch_size: int
-    lr: float
-    min_lr_frac: float = 0.05
-    warmup_steps: int = 100
-    weight_decay: float = 0.0
-    grad_clip: float = 1.0
-    log_every: int = 20
-    val_every: int = 500
-    ckpt_every: int = 500
-    ckpt_minutes: float = 5.0
-    image_every: int = 500
-    keep_checkpoints: int = 3
+    max_steps: int = _LOOP["max_steps"]
+    batch_size: int = _LOOP["batch_size"]
+    lr: float = _LOOP["lr"]
+    min_lr_frac: float = _LOOP["min_lr_frac"]
+    warmup_steps: int = _LOOP["warmup_steps"]
+    weight_decay: float = _LOOP["weight_decay"]
+    grad_clip: float = _LOOP["grad_clip"]
+    log_every: int = _LOOP["log_every"]
+    val_every: int = _LOOP["val_every"]
+    ckpt_every: int = _LOOP["ckpt_every"]
+    ckpt_minutes: float = _LOOP["ckpt_minutes"]
+    image_every: int = _LOOP["image_every"]
+    keep_checkpoints: int = _LOOP["keep_checkpoints"]
 
 
 @dataclass(frozen=True)
 class Hardware:
-    """cfg.trainer: device, precision (auto | bf16 | fp16 | fp32) and distribution."""
+    """cfg.trainer: device, precision (auto | bf16 | fp16 | fp32) and distribution. Defaults: trainer=cpu."""
 
-    device: str = "cpu"
-    precision: str = "fp32"
-    distributed: bool = False
-    threads: int | None = None
+    device: str = _CPU["device"]
+    precision: str = _CPU["precision"]
+    distributed: bool = _CPU["distributed"]
+    threads: int | None = _CPU["threads"]
 
 
 def lr_factor(step: int, warmup: int, max_steps: int, min_frac: float) -> float:
