@@ -120,12 +120,12 @@ def main(argv: list[str]) -> None:
     ref_task.val_iterations = int(args["iterations"])
     sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
     frames = load_val_frames(ds, inst, objects, int(args["n_refine"]))
-    poses = {k: ref_task.refine_poses(m, frames, objects, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
+    poses = {k: ref_task.refine_poses(m, frames, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
     errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
     result = {"bundle": args["bundle"], "val_scenes": len(val_scenes), "cases": len(frames),
               "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
               "refiner_by_distance": by_distance(poses["trained"], errs["trained"], frames),
-              "scorer_groups": {k: sco_task.validate(m, frames, objects, renderer, seed, "cpu")
+              "scorer_groups": {k: sco_task.validate(m, frames, renderer, seed, "cpu")
                                 for k, m in nets["scorer"].items()}}
     frames = load_val_frames(ds, inst, objects, int(args["n_score"])) if int(args["n_score"]) > 0 else []
     result["grid_cases"] = len(frames)

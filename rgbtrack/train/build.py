@@ -124,7 +124,7 @@ def run(cfg: DictConfig) -> dict:
             r.set_meshes(objects.meshes)
             return r
 
-        val = (frames, objects, make) if frames else None
+        val = (frames, make) if frames else None
         log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
     prov = {"data": str(data.resolve()), "cache": cache_dir.name, "cache_items": int(len(cache["rgb_A"])),

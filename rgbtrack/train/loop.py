@@ -101,7 +101,7 @@ class Trainer:
         net: constructor arguments of the network.
         cache: the training cache (see samples.load_cache).
         run_dir: checkpoints/, tb/ and bundle.pt go here.
-        val: (frames, objects, renderer factory) for validation, or None.
+        val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
     """
 
@@ -221,16 +221,16 @@ class Trainer:
     # ---- validation and logging (rank 0) ----------------------------------------------------------------
 
     def renderer(self):
-        """The validation renderer, made on first use (val = (frames, objects, renderer factory))."""
+        """The validation renderer, made on first use (val = (frames, renderer factory))."""
         if self._renderer is None:
-            self._renderer = self.val[2]()
+            self._renderer = self.val[1]()
         return self._renderer
 
     def validate(self) -> dict[str, float]:
-        frames, objects, _ = self.val
+        frames, _ = self.val
         self.model.eval()
         with torch.no_grad():
-            m = self.task.validate(self.model, frames, objects, self.renderer(), self.seed, self.device)
+            m = self.task.validate(self.model, frames, self.renderer(), self.seed, self.device)
         self.model.train()
         return {k: float(v) for k, v in m.items()}
 
@@ -240,7 +240,7 @@ class Trainer:
         grid = torch.cat([b.A[:k, :3], b.B[:k, :3]], 0).float().cpu().clamp(0, 1)
         tb.add_images("crops/rendered_A_top_observed_B_bottom", grid, self.step)
         if self.val is not None and self.task.kind == "refiner":
-            tb.add_image("val/before_after", self.task.overlays(self.model, *self.val[:2], self.renderer(),
+            tb.add_image("val/before_after", self.task.overlays(self.model, self.val[0], self.renderer(),
                                                                  self.seed, self.device), self.step,
                          dataformats="HWC")
 

@@ -131,7 +131,7 @@ class RefinerTask:
         h = self.hypotheses
         return [perturb_poses(f.T_gt[None], rng, h.trans_max, np.deg2rad(h.rot_max_deg))[0] for f in frames]
 
-    def refine_poses(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> np.ndarray:
+    def refine_poses(self, model, frames: list[ValFrame], renderer, seed: int, device) -> np.ndarray:
         """The fixed perturbed start poses, then the poses after each of k refine iterations -> (k+1, N, 4, 4)."""
         T0 = self.start_poses(frames, seed)
         poses = np.zeros((self.val_iterations + 1, len(frames), 4, 4))
@@ -153,12 +153,12 @@ class RefinerTask:
         out["adds_ratio"] = out[f"adds_mm/iter{len(errs) - 1}"] / max(out["adds_mm/iter0"], 1e-9)
         return out
 
-    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
+    def validate(self, model, frames: list[ValFrame], renderer, seed: int, device) -> dict[str, float]:
         """Mean errors after 0..k refine iterations (summary of refine_poses)."""
-        return self.summary(pose_error_table(self.refine_poses(model, frames, objects, renderer, seed, device),
+        return self.summary(pose_error_table(self.refine_poses(model, frames, renderer, seed, device),
                                              frames))
 
-    def overlays(self, model, frames: list[ValFrame], objects, renderer, seed: int, device,
+    def overlays(self, model, frames: list[ValFrame], renderer, seed: int, device,
                  n: int = 4) -> np.ndarray:
         """Image grid (H, W, 3) uint8: per row, the observed crop, then the render at the start pose and
         after k iterations blended over it (all in the start pose's window)."""
@@ -214,7 +214,7 @@ class ScorerTask:
         acc = label.gather(1, top[:, None]).float().mean()
         return loss, {"hinge": loss.detach(), "top1_positive": acc.detach()}
 
-    def validate(self, model, frames: list[ValFrame], objects, renderer, seed: int, device) -> dict[str, float]:
+    def validate(self, model, frames: list[ValFrame], renderer, seed: int, device) -> dict[str, float]:
         """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth."""
         rng = np.random.default_rng([seed, 104729])
         ok_rot, ok_both = [], []
