@@ -30,6 +30,7 @@ def test_a_value_of_the_wrong_type_names_its_key(tmp_path):
     assert line == "gen_data: error: scene.width: expected an integer, got 'wide'"
 
 
+@pytest.mark.slow
 def test_an_unknown_renderer_is_one_line(tmp_path):
     line = _error_line(run_cli("train", f"data={tmp_path}", "renderer.backend=foo", check=False))
     assert line.startswith("train: error: ") and "foo" in line
@@ -42,6 +43,7 @@ def test_an_unknown_renderer_is_one_line(tmp_path):
     assert "renderer/foo" in proc.stderr and "pyrender" in proc.stderr
 
 
+@pytest.mark.slow
 def test_an_image_named_like_a_mesh(tmp_path):
     fake = tmp_path / "object.obj"
     shutil.copy(builtin_object("box").with_suffix(".png"), fake)
@@ -49,6 +51,7 @@ def test_an_image_named_like_a_mesh(tmp_path):
     assert line == f"gen_data: error: {fake}: not a mesh, the file is a PNG image"
 
 
+@pytest.mark.slow
 def test_bundle_may_be_a_run_folder(tmp_path):
     """A training run's folder stands for its bundle.pt; one that holds only a refiner says to export."""
     entries = load_bundle(SHIPPED_BUNDLE)
@@ -66,6 +69,7 @@ def test_bundle_may_be_a_run_folder(tmp_path):
         PoseEstimator.from_bundle(run_dir, [])
 
 
+@pytest.mark.slow
 def test_stdout_holds_only_the_json_result_and_no_log_file_is_left(tmp_path):
     """export: the one JSON line on stdout, log lines on stderr, no export.log in the user's folder."""
     proc = subprocess.run([sys.executable, "-m", "rgbtrack.export", f"refiner={SHIPPED_BUNDLE}",
@@ -97,6 +101,7 @@ def test_a_non_editable_install_finds_its_configs(tmp_path):
     assert Path(probe.stdout.strip()).is_relative_to(site)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("renderer", ["mujoco", "pyrender"])
 def test_gen_data_prints_only_json(tmp_path, renderer):
     """Both backends: the summary line alone on stdout (pyrender's teardown used to print after it)."""

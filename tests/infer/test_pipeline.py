@@ -29,6 +29,7 @@ def _cfg(seq, out, *extra):
                              *extra])
 
 
+@pytest.mark.slow
 def test_frame_ids_are_the_file_names(seq, tmp_path):
     """A sequence with frame 10 removed: every later pose keeps its own frame's name, in every output."""
     (seq / "rgb" / "000010.png").unlink()
@@ -46,6 +47,7 @@ def test_frame_ids_are_the_file_names(seq, tmp_path):
     assert len(e.frames) == 43 and np.isfinite(e.adds).all()
 
 
+@pytest.mark.slow
 def test_unreadable_frame_is_a_frame_without_observation(seq, tmp_path, caplog):
     """A truncated PNG in the middle: the run goes on, that frame gets the filter's prediction, flagged."""
     bad = seq / "rgb" / "000012.png"
@@ -62,6 +64,7 @@ def test_unreadable_frame_is_a_frame_without_observation(seq, tmp_path, caplog):
     assert row.split(",")[3] == "1", row  # predicted
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_leaves_a_readable_log(seq, tmp_path):
     cfg = _cfg(seq, tmp_path / "out")
     inp = open_input(seq, units="m")
@@ -78,6 +81,7 @@ def test_an_interrupted_run_leaves_a_readable_log(seq, tmp_path):
     assert out.read_summary()["frames"] == 8 and len(read_bop_results(out.path("bop_results"))) == 8
 
 
+@pytest.mark.slow
 def test_out_with_an_earlier_run_is_refused_unless_overwrite(seq, tmp_path):
     out = tmp_path / "out"
     (out / "ob_in_cam").mkdir(parents=True)
@@ -88,6 +92,7 @@ def test_out_with_an_earlier_run_is_refused_unless_overwrite(seq, tmp_path):
     assert "999999" not in TrackOutput(out).pose_stems() and len(TrackOutput(out).pose_stems()) == 44
 
 
+@pytest.mark.slow
 def test_scale_json_is_what_eval_reads(seq, tmp_path):
     """The tracker's own scale.json (no true scale: it cannot know it) is evaluated, not refused."""
     out = tmp_path / "out"

@@ -21,6 +21,7 @@ def _track(seq, out, *extra, check=True):
     return run_cli("track", *(f"{k}={v}" for k, v in args.items()), check=check)
 
 
+@pytest.mark.slow
 def test_track_writes_a_pose_for_every_frame(box_data, box_seq, tmp_path):
     seq = box_data / "sequences" / "000000"
     _track(seq, tmp_path / "out", "overlay=true")
@@ -37,6 +38,7 @@ def test_track_writes_a_pose_for_every_frame(box_data, box_seq, tmp_path):
     assert len(list((tmp_path / "out" / "overlay").glob("*.png"))) == len(box_seq)
 
 
+@pytest.mark.slow
 def test_track_reads_a_bop_scene(box_data, tmp_path):
     """A BOP scene as input: one pose per image, named by its im_id, in the BOP model's frame (mm PLY)."""
     _track(box_data / "test" / "000000", tmp_path / "bop", "mode=no_recovery")
@@ -75,6 +77,7 @@ def _error(seq, tmp_path, *extra):
     return lines[-1]
 
 
+@pytest.mark.slow
 def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     (broken_seq / "cam_K.txt").rename(broken_seq / "K.bak")
     assert "cam_K.txt: intrinsics missing" in _error(broken_seq, tmp_path)
