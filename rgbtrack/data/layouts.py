@@ -176,14 +176,10 @@ class BopResult:
         return f"{self.scene_id},{self.im_id},{self.obj_id},{self.score:.4f},{R},{t},{self.time:.4f}"
 
 
-def bop_results_text(results: Iterable[BopResult]) -> str:
-    """The CSV text (header included) of BOP results."""
-    return ",".join(BOP_RESULTS_FIELDS) + "\n" + "".join(r.row() + "\n" for r in results)
-
-
 def write_bop_results(path: str | os.PathLike, results: Iterable[BopResult]) -> Path:
-    """Writes a BOP results CSV atomically."""
-    return write_bytes_atomic(path, bop_results_text(results).encode())
+    """Writes a BOP results CSV (header included) atomically."""
+    text = ",".join(BOP_RESULTS_FIELDS) + "\n" + "".join(r.row() + "\n" for r in results)
+    return write_bytes_atomic(path, text.encode())
 
 
 def read_bop_results(path: str | os.PathLike) -> list[BopResult]:

@@ -42,11 +42,19 @@ MODES = {
 SCALE_MODES = ("none", "depth", "distance", "size")
 
 
-def build_estimator(cfg: DictConfig, inp: TrackInput, scale: float = 1.0) -> PoseEstimator:
-    """The bundle's networks and a renderer for the sequence's mesh (scaled by ``scale``)."""
+def build_estimator(cfg: DictConfig, inp: TrackInput, scale: float = 1.0, renderer=None) -> PoseEstimator:
+    """The bundle's networks and a renderer for the sequence's mesh (scaled by ``scale``); ``renderer``: one
+    to reuse (its meshes are replaced), else a new one of cfg.renderer's backend."""
     obj = load_object(inp.mesh_path, units=inp.units, scale=scale)
-    return PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=cfg.renderer.backend, device=str(cfg.device),
-                                     untrained=value(cfg, "untrained", bool))
+    return PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=renderer or cfg.renderer.backend,
+                                     device=str(cfg.device), untrained=value(cfg, "untrained", bool))
+
+
+def _mode(mode: str) -> dict:
+    """What a track mode (``MODES``) changes; ConfigError for an unknown one."""
+    if mode not in MODES:
+        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
+    return MODES[mode]
 
 
 def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
@@ -55,9 +63,7 @@ def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
 
 def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str) -> Tracker:
     """A tracker for object 0 of ``estimator`` set up by the track config and a mode (``MODES``)."""
-    if mode not in MODES:
-        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
-    m = MODES[mode]
+    m = _mode(mode)
     settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"])
     mt_cfg = plain(cfg.mask_tracker)
     mask_tracker = make_mask_tracker(mt_cfg.pop("kind"), **mt_cfg) if settings.recovery else None
@@ -130,10 +136,12 @@ def run_sequence(tracker: Tracker, inp: TrackInput, out: TrackOutput, use_depth:
         out.close_log()
         if writer is not None:
             writer.release()
+        summary = None
         if results:  # what was tracked stays readable when a run stops early
             out.write_bop_results(results)
-            out.write_summary(summarize(inp, frames_out, time.perf_counter() - t_all))
-    return out.read_summary()
+            summary = summarize(inp, frames_out, time.perf_counter() - t_all)
+            out.write_summary(summary)
+    return summary
 
 
 def summarize(inp: TrackInput, frames: list[tuple[TrackState, float]], wall: float) -> dict:
@@ -173,23 +181,19 @@ def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple
         if cfg.scale.diameter is None:
             raise ConfigError("scale.diameter: scale.mode=size needs scale.diameter=METRES")
         s = scale_from_size(est.objects[0].diameter, value(cfg.scale, "diameter", float))
-    obj = load_object(inp.mesh_path, units=inp.units, scale=s)
-    est = PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=est.renderer, device=str(cfg.device),
-                                    untrained=value(cfg, "untrained", bool))
-    return est, ScaleRecord(mode=mode, recovered_scale=float(s))
+    return build_estimator(cfg, inp, scale=s, renderer=est.renderer), ScaleRecord(mode=mode, recovered_scale=float(s))
 
 
 def run(cfg: DictConfig) -> dict:
     """Track ``cfg.seq`` with ``cfg.bundle`` into ``cfg.out`` (refused when it holds files, unless
     ``cfg.overwrite``); -> the summary."""
     mode = str(cfg.mode)
-    if mode not in MODES:
-        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
+    use_depth = _mode(mode)["depth"]  # checked before the bundle and the mesh are loaded
     inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh)
     est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
     tracker = build_tracker(cfg, inp, est, mode)
     out = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool))
     if scale is not None:
         out.write_scale(scale)
-    return run_sequence(tracker, inp, out, MODES[mode]["depth"], value(cfg, "overlay", bool),
+    return run_sequence(tracker, inp, out, use_depth, value(cfg, "overlay", bool),
                         value(cfg, "video", bool), value(cfg, "progress", bool))
