@@ -38,6 +38,10 @@ MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 # Objects that rgbtrack is meant for (hand-held to furniture size), as a bounding-box diagonal in metres.
 PLAUSIBLE_DIAG_M = (0.005, 3.0)
 TYPICAL_DIAG_M = 0.2
+# Model points of every point-based pose error (ADD, ADD-S, MSSD, MSPD): an area-uniform surface sample,
+# not the vertices (a low-poly CAD box has 8), with a fixed seed so eval, validation and BOP agree.
+MODEL_POINTS = 3000
+MODEL_POINTS_SEED = 0
 
 
 class MeshError(RgbtrackError):
@@ -66,6 +70,7 @@ class ObjectModel:
     units: str
     diameter: float
     symmetries: np.ndarray = field(default_factory=lambda: np.eye(4)[None])
+    _samples: dict[int, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def radius(self) -> float:
@@ -96,8 +101,19 @@ class ObjectModel:
 
     @property
     def points_user(self) -> np.ndarray:
-        """(V, 3) the mesh's vertices in the user's mesh frame, metres."""
+        """(V, 3) the mesh's vertices in the user's mesh frame, metres (pose errors take ``model_points_user``)."""
         return np.asarray(self.mesh.vertices, np.float64) + self.offset
+
+    def model_points(self, n: int = MODEL_POINTS) -> np.ndarray:
+        """(n, 3) float64 model points of the pose errors in the centred frame, metres: ``surface_sample``
+        of the mesh, computed once per n (read-only; the same points in every call and process)."""
+        if n not in self._samples:
+            self._samples[n] = surface_sample(self.mesh, n)
+        return self._samples[n]
+
+    def model_points_user(self, n: int = MODEL_POINTS) -> np.ndarray:
+        """(n, 3) float64 ``model_points`` in the user's mesh frame (where its poses live), metres."""
+        return self.model_points(n) + self.offset
 
     @property
     def textured(self) -> bool:
@@ -117,6 +133,18 @@ def models_info_from_mesh(mesh: trimesh.Trimesh) -> dict:
         info[f"min_{axis}"] = float(lo[i])
         info[f"size_{axis}"] = float(size[i])
     return info
+
+
+def surface_sample(mesh: trimesh.Trimesh, n: int = MODEL_POINTS, seed: int = MODEL_POINTS_SEED) -> np.ndarray:
+    """(n, 3) float64 points drawn uniformly by area on the mesh's surface, in the mesh's frame and units;
+    deterministic: the same mesh and seed give the same points. A mesh without area (all faces degenerate)
+    gives its (V, 3) vertices instead."""
+    if not mesh.area > 0:
+        pts = np.asarray(mesh.vertices, np.float64)
+    else:
+        pts = np.asarray(trimesh.sample.sample_surface(mesh, n, seed=seed)[0], np.float64)
+    pts.setflags(write=False)
+    return pts
 
 
 def symmetries_from_info(info: Mapping, max_step_rad: float = np.pi / 36) -> np.ndarray:

@@ -3,7 +3,9 @@ to one estimate per ground-truth instance: the best-scored estimate of that obje
 
 The CSV is BOP's: ``scene_id,im_id,obj_id,score,R,t,time`` with R row-major and t in millimetres (what
 ``rgbtrack.track`` writes). Every ground-truth instance at least 10 % visible in the images the CSV
-names is a target; one without an estimate fails every threshold.
+names is a target; one without an estimate fails every threshold. MSSD and MSPD are taken over the
+object's seeded area-uniform surface sample (``ObjectModel.model_points_user``, as every rgbtrack pose
+error), where bop_toolkit takes the model's vertices.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def evaluate_bop(results: str | Path, dataset: str | Path, split: str = "test", 
             if info.visib_fract < MIN_VISIB:
                 continue
             obj = objects[gt.obj_id]
-            pts, syms = obj.points_user, obj.symmetries_user  # the dataset model's frame, like the poses
+            pts, syms = obj.model_points_user(), obj.symmetries_user  # the dataset model's frame, like the poses
             R_gt, t_gt = gt.T_cam_obj[:3, :3], gt.T_cam_obj[:3, 3]
             e = est.get((scene_id, im_id, gt.obj_id))
             diam.append(obj.diameter)

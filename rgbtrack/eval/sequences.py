@@ -14,9 +14,11 @@ Layouts read (``SEQ`` a sequence name, ``METHOD`` a tracker variant)::
 
 Layouts are ``rgbtrack.data.layouts``'. A predicted frame is ``ob_in_cam/{stem}.txt`` named after the
 rgb frame's stem (what rgbtrack and FoundationPose's demo writer both write); ground truth and
-predictions are T_cam_obj in metres in the user's mesh frame, so the model points are the mesh's
-vertices in that frame. A missing, malformed or non-finite predicted pose is a failed frame (every error
-+inf), and a sequence of gt that a method has no output for is all failed frames (with a warning).
+predictions are T_cam_obj in metres in the user's mesh frame, so the model points are the object's
+seeded area-uniform surface sample in that frame (``ObjectModel.model_points_user``; not the vertices,
+which undersample low-poly CAD models). A missing, malformed or non-finite predicted pose is a failed
+frame (every error +inf), and a sequence of gt that a method has no output for is all failed frames (with
+a warning).
 """
 
 from __future__ import annotations
@@ -52,7 +54,6 @@ PRED_POSES = TRACK_PATHS["pose_dir"]
 RECALL_FRACTION = 0.1  # recall: ADD-S < 0.1 x diameter
 AUC_MAX_M = 0.1  # AUC thresholds 0..0.1 m
 FULL_OCCLUSION_MIN_FRAMES = 5  # a full occlusion keeps the visible fraction at 0 for >= 5 frames
-MAX_MODEL_POINTS = 1000
 
 
 class EvalError(RgbtrackError):
@@ -191,12 +192,6 @@ def _method_sequences(folder: Path, seq_dirs: list[Path], names: list[str], have
     return out
 
 
-def model_points(obj: ObjectModel, max_points: int = MAX_MODEL_POINTS) -> np.ndarray:
-    """(P, 3) the mesh's vertices in the user's mesh frame (metres), every k-th one so that P <= ~max_points."""
-    v = obj.points_user
-    return v[:: max(1, -(-len(v) // max_points))]
-
-
 @dataclass
 class SequenceErrors:
     """Per-frame errors of one method on one sequence (N frames with ground truth).
@@ -274,10 +269,10 @@ def sequence_errors(gt: GtSequence, pred_dir: str | os.PathLike | None, obj: Obj
             scale.json); None: the method has no output for this sequence, every frame fails.
         obj: the object (its diameter; model points from it unless ``pts`` is given).
         method: name to carry along.
-        pts: (P, 3) model points in the user's mesh frame, metres (default ``model_points(obj)``).
+        pts: (P, 3) model points in the user's mesh frame, metres (default ``obj.model_points_user()``).
     """
     out = None if pred_dir is None else TrackOutput(pred_dir)
-    pts = model_points(obj) if pts is None else np.asarray(pts, np.float64)
+    pts = obj.model_points_user() if pts is None else np.asarray(pts, np.float64)
     stems = _pred_stems(gt, out) if out is not None else []
     n = len(gt.stems)
     frames, rows = [], []
@@ -430,13 +425,12 @@ def evaluate(pred: str | os.PathLike, gt: str | os.PathLike, mesh: str | os.Path
     """
     gts = find_gt(gt)
     methods = find_methods(pred, gts, exclude)
-    objects: dict[Path, tuple[ObjectModel, np.ndarray]] = {}
+    objects: dict[Path, ObjectModel] = {}
 
-    def object_of(seq: GtSequence) -> tuple[ObjectModel, np.ndarray]:
+    def object_of(seq: GtSequence) -> ObjectModel:
         path = Path(mesh) if mesh else seq.mesh_path()
         if path not in objects:
-            obj = load_object(path, units=units)
-            objects[path] = (obj, model_points(obj))
+            objects[path] = load_object(path, units=units)
         return objects[path]
 
     errors = {}
@@ -446,6 +440,5 @@ def evaluate(pred: str | os.PathLike, gt: str | os.PathLike, mesh: str | os.Path
             pred_dir = seqs.get(s)
             if pred_dir is None:
                 log.warning("%s: method %r has no output for sequence %s; all its frames count as failed", pred, m, s)
-            obj, pts = object_of(gts[s])
-            errors[m][s] = sequence_errors(gts[s], pred_dir, obj, method=m, pts=pts)
+            errors[m][s] = sequence_errors(gts[s], pred_dir, object_of(gts[s]), method=m)
     return Evaluation(gt=gts, errors=errors)

@@ -1,15 +1,18 @@
-"""Mesh loading: units, recentring, diameter, and one-line errors for bad files."""
+"""Mesh loading: units, recentring, diameter, model points, and one-line errors for bad files."""
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import trimesh
 
 from rgbtrack.cli import builtin_object
-from rgbtrack.data.objects import MeshError, load_object, mesh_diameter
+from rgbtrack.data.objects import MODEL_POINTS, MeshError, load_object, mesh_diameter, surface_sample
 
 
 def _box_file(tmp_path, extents, offset=(0, 0, 0), name="box.ply"):
@@ -104,3 +107,31 @@ def test_an_image_renamed_to_obj_is_not_a_mesh(tmp_path):
     path.write_bytes(builtin_object("box").with_suffix(".png").read_bytes())
     with pytest.raises(MeshError, match="texture.obj: not a mesh, the file is a PNG image"):
         load_object(path, units="m")
+
+
+def test_model_points_are_area_uniform_on_the_surface(tmp_path):
+    """A box has 8 vertices; its model points cover each face pair in proportion to its area."""
+    extents = np.array([0.1, 0.06, 0.04])
+    obj = load_object(_box_file(tmp_path, extents * 1000, offset=(10, 20, 30)), units="mm")
+    assert len(obj.mesh.vertices) == 8
+    pts = obj.model_points()
+    assert pts.shape == (MODEL_POINTS, 3) and pts.dtype == np.float64
+    on_face = np.abs(np.abs(pts) - extents / 2) < 1e-9  # (P, 3): on the face pair normal to each axis
+    assert np.all(np.abs(pts) <= extents / 2 + 1e-9) and np.all(on_face.any(axis=1))  # on the surface
+    areas = np.array([extents[1] * extents[2], extents[0] * extents[2], extents[0] * extents[1]])
+    np.testing.assert_allclose(on_face.mean(axis=0), areas / areas.sum(), atol=0.03)  # binomial sd ~0.009
+    np.testing.assert_allclose(obj.model_points_user(), pts + [0.01, 0.02, 0.03], atol=1e-12)
+
+
+def test_model_points_are_deterministic(tmp_path):
+    path = _box_file(tmp_path, (100, 60, 40))
+    obj = load_object(path, units="mm")
+    pts = obj.model_points()
+    assert obj.model_points() is pts and not pts.flags.writeable  # computed once, kept read-only
+    np.testing.assert_array_equal(load_object(path, units="mm").model_points(), pts)
+    assert obj.model_points(500).shape == (500, 3)
+    code = ("import hashlib, trimesh; from rgbtrack.data.objects import surface_sample; "
+            "print(hashlib.sha256(surface_sample(trimesh.creation.box((0.1, 0.06, 0.04))).tobytes()).hexdigest())")
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    here = surface_sample(trimesh.creation.box((0.1, 0.06, 0.04)))
+    assert other == hashlib.sha256(here.tobytes()).hexdigest()  # the same points in another process

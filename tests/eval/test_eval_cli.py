@@ -102,10 +102,11 @@ def test_known_perturbations_give_known_metrics(evaluated):
     assert s["t_err_m"] == pytest.approx(SHIFT_M, abs=1e-9)
     assert s["r_err_deg"] == pytest.approx(0.0, abs=1e-5)
     assert s["recall"] == pytest.approx((n - lost) / n)
-    # every posed frame has ADD = ADD-S = SHIFT_M (the box's corners are > 2 x SHIFT_M apart): the
-    # trapezoid AUC is 1 - (SHIFT_M rounded up to the grid - half a step) / 0.1 on those frames
+    # every posed frame has ADD = SHIFT_M (a translation moves every model point by it): the trapezoid AUC
+    # is 1 - (SHIFT_M rounded up to the grid - half a step) / 0.1 on those frames; ADD-S on the surface
+    # sample is less (points slide along the faces parallel to the shift), yet above 0
     assert s["add_auc"] == pytest.approx(0.895 * (n - lost) / n, abs=1e-6)
-    assert s["adds_auc"] == pytest.approx(s["add_auc"], abs=1e-6)
+    assert s["add_auc"] + 0.01 < s["adds_auc"] < (n - lost) / n - 0.01
     assert s["add_auc_vocap"] == pytest.approx((1 - SHIFT_M / 0.1) * (n - lost) / n, abs=0.01)
     r = m["methods"]["rot"]["sequences"]["000000"]
     assert r["missing"] == 0 and r["t_err_m"] == pytest.approx(0.0, abs=1e-9)
@@ -126,13 +127,14 @@ def test_recovery_after_full_occlusion(evaluated, runs):
 
 
 def test_tables_and_plots(evaluated):
-    out, _, _ = evaluated
+    out, m, _ = evaluated
     md = out.joinpath("table_tracking.md").read_text().splitlines()
     rows = [r for r in md if r.startswith("| ")]
     assert rows[0].startswith("| Sequence | late Rec | late T.Err (m) |") and "shift ADD-S AUC" in rows[0]
     assert [r.split(" | ")[0] for r in rows[1:]] == ["| 000000", "| all (pooled)"]
     shift = [float(v) for v in rows[1].strip("| ").split(" | ")[11:16]]  # methods sorted: late, rot, shift
-    assert shift == pytest.approx([40 / 44, SHIFT_M, 0.0, 0.895 * 40 / 44, 0.895 * 40 / 44], abs=6e-4)
+    adds_auc = m["methods"]["shift"]["sequences"]["000000"]["adds_auc"]
+    assert shift == pytest.approx([40 / 44, SHIFT_M, 0.0, 0.895 * 40 / 44, adds_auc], abs=6e-4)
     csv = out.joinpath("table_tracking.csv").read_text().splitlines()
     assert csv[0].startswith("sequence,late/recall,") and len(csv) == 3
     rec = out.joinpath("table_recovery.md").read_text()
