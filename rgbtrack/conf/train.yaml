@@ -35,18 +35,32 @@ cache:
   val_fraction: 0.1     # scenes held out for validation
   val_instances: 64
 
-augment:
-  p_color: 0.8
+augment:               # the observed crop only (rgbtrack/train/augment.py), in this order
+  p_background: 0.5     # swap what is outside the object's visible mask (the cache's mask_B) for...
+  background_photo_frac: 0.7  # ...a real photo crop (scikit-image's bundled photos), else a procedural texture
+  background_bank: 128  # photo crops and textures each, made once per process at the crop size
+  background_dir: null  # a folder of your own photos, added to the bundled ones
+  p_patches: 0.4        # flat-coloured occluding rectangles
+  max_patches: 3
+  patch_frac: [0.1, 0.35]
+  p_color: 0.8          # brightness, contrast, saturation factors in [1 - x, 1 + x]
   brightness: 0.3
   contrast: 0.3
   saturation: 0.3
-  p_blur: 0.3
+  p_white_balance: 0.5  # per-channel gains in [1 - x, 1 + x]
+  white_balance: 0.2
+  p_gamma: 0.3
+  gamma: [0.7, 1.5]
+  p_blur: 0.3           # defocus: Gaussian blur
   blur_sigma: [0.3, 1.5]
-  p_noise: 0.5
+  p_motion_blur: 0.2    # a streak at a random angle, odd kernel sizes
+  motion_kernel: [3, 9]
+  p_noise: 0.5          # Gaussian, std up to noise_std
   noise_std: 0.03
-  p_patches: 0.4
-  max_patches: 3
-  patch_frac: [0.1, 0.35]
+  p_shot_noise: 0.3     # signal-dependent, std up to shot_noise * sqrt(intensity)
+  shot_noise: 0.05
+  p_jpeg: 0.3           # JPEG artefacts (kornia's differentiable codec)
+  jpeg_quality: [30, 95]
 
 hydra:
   run:

@@ -14,18 +14,21 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
 from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
+from rgbtrack.geometry.crop import box_3d, crop_window, warp_to_crop
 from rgbtrack.models.crops import crop_pairs
 from rgbtrack.train.perturb import closest_symmetric, perturb_poses, random_rotations, symmetric_rotation_error
 
 CACHE_DIR = "rgbtrack_cache"
 # 2: targets in the centred mesh frame, symmetries in metres, the renderer in the key
-CACHE_VERSION = 2
+# 3: mask_B, the observed instance's visible mask in each crop (background swap at training time)
+CACHE_VERSION = 3
 
 
 class TrainDataError(RgbtrackError):
@@ -122,7 +125,8 @@ def split_scenes(scene_ids: list[int], val_fraction: float) -> tuple[list[int], 
 
 # ---- the pre-rendered cache ----------------------------------------------------------------------------------
 
-FIELDS = ("rgb_A", "depth_A", "rgb_B", "depth_B", "K_crop", "T_hyp", "T_gt", "radius", "obj_id", "label", "ids")
+FIELDS = ("rgb_A", "depth_A", "rgb_B", "mask_B", "depth_B", "K_crop", "T_hyp", "T_gt", "radius", "obj_id", "label",
+          "ids")
 
 
 @dataclass(frozen=True)
@@ -147,10 +151,22 @@ class CacheSpec:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def crop_mask(mask: np.ndarray, K: np.ndarray, T_cam_obj: np.ndarray, radius: float, crop_ratio: float,
+              size: int) -> np.ndarray:
+    """(H, W) bool image mask -> (N, size, size) bool, cut by the windows ``crop_pairs`` cuts rgb_B by (nearest)."""
+    T_cam_obj = np.asarray(T_cam_obj, np.float64).reshape(-1, 4, 4)
+    n = len(T_cam_obj)
+    K = np.asarray(K, np.float64)
+    A = crop_window(box_3d(np.broadcast_to(K, (n, 3, 3)), T_cam_obj[:, :3, 3], radius * crop_ratio), (size, size))
+    m = torch.as_tensor(np.ascontiguousarray(mask, np.uint8))[None, None].expand(n, -1, -1, -1)
+    return warp_to_crop(m, torch.as_tensor(A, dtype=torch.float32), (size, size), mode="nearest")[:, 0].numpy() > 0
+
+
 def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
     """One training item (cache row) of an instance: hypotheses drawn, crop pairs rendered and warped.
 
-    Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset)."""
+    Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset). mask_B
+    (L, S, S) bool is the instance's visible mask cropped as rgb_B: what a background swap keeps."""
     obj = objects[inst.obj_id]
     T_gt = obj.to_centred(frame.gts[inst.gt_id].T_cam_obj)
     T_hyp = sample_hypotheses(T_gt, rng, spec.hypotheses)
@@ -160,7 +176,10 @@ def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: Cache
     rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], T_gt[:3, :3], obj.symmetries)
     return {
         "rgb_A": pairs.rgb_A, "depth_A": pairs.depth_A.astype(np.float16),
-        "rgb_B": pairs.rgb_B, "depth_B": pairs.depth_B.astype(np.float16) if spec.with_depth else None,
+        "rgb_B": pairs.rgb_B,
+        "mask_B": crop_mask(frame.masks_visib[inst.gt_id], frame.camera.K, T_hyp, obj.radius, spec.crop_ratio,
+                            spec.crop_size),
+        "depth_B": pairs.depth_B.astype(np.float16) if spec.with_depth else None,
         "K_crop": pairs.K_crop, "T_hyp": T_hyp.astype(np.float32),
         "T_gt": closest_symmetric(T_gt, T_hyp, obj.symmetries).astype(np.float32),
         "radius": np.float32(obj.radius), "obj_id": np.int32(inst.obj_id),

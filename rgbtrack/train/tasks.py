@@ -38,7 +38,8 @@ class PairBatch:
 
 def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augment: AugmentSpec | None,
                g: torch.Generator, device: torch.device) -> PairBatch:
-    """Cache rows ``idx`` -> network inputs; the observed crops are augmented with draws from ``g``."""
+    """Cache rows ``idx`` -> network inputs; the observed crops are augmented with draws from ``g`` (their
+    backgrounds swapped behind the cache's mask_B, when it has one)."""
     L = cache["rgb_A"].shape[1]
 
     def rows(key: str) -> torch.Tensor:
@@ -47,7 +48,7 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
 
     rgb_B = rows("rgb_B").permute(0, 3, 1, 2).float() / 255.0
     if augment is not None:
-        rgb_B = augment_rgb(rgb_B, augment, g)
+        rgb_B = augment_rgb(rgb_B, augment, g, rows("mask_B") if "mask_B" in cache else None)
     T_hyp = rows("T_hyp")
     radius = torch.from_numpy(np.repeat(cache["radius"][idx], L)).float()
     A, B = pair_inputs(
