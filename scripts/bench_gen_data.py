@@ -20,7 +20,6 @@ import numpy as np
 
 from rgbtrack.cli import compose
 from rgbtrack.data.synth import job as gen
-from rgbtrack.data.synth.scenes import scene_rng, training_scene
 from rgbtrack.gen_data import job_from_config
 
 
@@ -39,16 +38,19 @@ def main() -> None:
         summary = gen.run(job)
         t_gen = time.perf_counter() - t0
 
-    # the same scene states again (not timed), then only their renders
-    pool, renderer = gen._W["pool"], gen._W["renderer"]
-    frames = []
-    for scene_id, n_frames in gen.plan(job, 0):
-        frames += list(training_scene(pool, job.scene, scene_rng(job.seed, scene_id), n_frames))
+    # the same scenes again (not timed), then only their renders, with each scene's textures uploaded as
+    # gen_data does (timed: part of rendering a scene)
+    pool, renderer, photos = gen._W["pool"], gen._W["renderer"], gen._W["photos"]
+    scenes = [gen.scene_content(job, pool, photos, len(gen._W["objects"]), scene_id, n_frames)[1:]
+              for scene_id, n_frames in gen.plan(job, 0)]
+    frames = [f for _, fs in scenes for f in fs]
     for f in frames[:5]:  # warm-up
         renderer.render(f.state, mask_ids=f.target_ids, amodal=True)
     t0 = time.perf_counter()
-    for f in frames:
-        renderer.render(f.state, mask_ids=f.target_ids, amodal=True)
+    for look, fs in scenes:
+        gen.apply_look(renderer, look)
+        for f in fs:
+            renderer.render(f.state, mask_ids=f.target_ids, amodal=True)
     t_raw = time.perf_counter() - t0
 
     gen_ips, raw_ips = summary["images"] / t_gen, len(frames) / t_raw

@@ -2,7 +2,8 @@
 
 Renders the scenes of a small gen_data plan with the passes gen_data uses (rgb + depth, then each target
 alone for masks) at 640x480, and single-object 160x160 crops as training does. Prints frames/s per
-backend; the default backend (conf/renderer) is the faster one.
+backend, with the scenes' shadows off and on (``scene.p_shadow`` decides how many scenes cast them); the
+default backend (conf/renderer) is the faster one.
 
     python scripts/bench_render.py [--frames 150]
 """
@@ -16,7 +17,7 @@ import time
 import numpy as np
 
 
-def _bench(backend: str, n_frames: int) -> dict:
+def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
     from rgbtrack.cli import builtin_object
     from rgbtrack.config import build, conf_defaults
     from rgbtrack.data.objects import load_object
@@ -31,11 +32,14 @@ def _bench(backend: str, n_frames: int) -> dict:
     frames = []
     scene = 0
     while len(frames) < n_frames:
-        frames += list(training_scene(pool, cfg, scene_rng(0, scene), cfg.images_per_scene))
+        frames += list(training_scene(pool, cfg, scene_rng(0, scene, "train"), cfg.images_per_scene, photos=[]))
         scene += 1
     frames = frames[:n_frames]
+    for f in frames:  # every light casts shadows, or none does
+        for light in f.state.lights:
+            light.cast_shadow = shadows
     # the backend with the arguments its conf/renderer option gives it (what gen_data and training use)
-    r = make_renderer(backend, **(conf_defaults(f"renderer/{backend}.yaml").get("args") or {}))
+    r = make_renderer(backend, **{**(conf_defaults(f"renderer/{backend}.yaml").get("args") or {}), "shadows": shadows})
     r.set_meshes([p.mesh for p in pool])
     r.render(frames[0].state, mask_ids=frames[0].target_ids, amodal=True)
     t0 = time.perf_counter()
@@ -50,7 +54,7 @@ def _bench(backend: str, n_frames: int) -> dict:
         box = box_3d(f.state.K, T[:3, 3], pool[t].diameter * 1.2 / 2)
         r.render_poses(t, T[None], crop_K(f.state.K, crop_window(box, (160, 160))), 160, 160)
     crop_fps = n_frames / (time.perf_counter() - t0)
-    return {"backend": backend, "scene_fps": scene_fps, "crop_fps": crop_fps,
+    return {"backend": backend, "shadows": shadows, "scene_fps": scene_fps, "crop_fps": crop_fps,
             "passes": float(np.mean([1 + len(f.target_ids) for f in frames]))}
 
 
@@ -61,12 +65,15 @@ def main() -> None:
     ctx = mp.get_context("spawn")
     res = {}
     for backend in ("mujoco", "pyrender"):
-        with ctx.Pool(1) as pool:
-            res[backend] = pool.apply(_bench, (backend, args.frames))
-    for b, r in res.items():
-        print(f"{b:9s} scenes 640x480 ({r['passes']:.2f} passes/frame): {r['scene_fps']:6.1f} frames/s   "
-              f"crops 160x160: {r['crop_fps']:6.1f} /s")
-    ratio = res["mujoco"]["scene_fps"] / res["pyrender"]["scene_fps"]
+        for shadows in (False, True):
+            with ctx.Pool(1) as pool:
+                res[backend, shadows] = pool.apply(_bench, (backend, args.frames, shadows))
+    for (b, sh), r in res.items():
+        print(f"{b:9s} shadows {'on ' if sh else 'off'} scenes 640x480 ({r['passes']:.2f} passes/frame): "
+              f"{r['scene_fps']:6.1f} frames/s   crops 160x160: {r['crop_fps']:6.1f} /s")
+    for b in ("mujoco", "pyrender"):
+        print(f"{b} shadows cost: x{res[b, False]['scene_fps'] / res[b, True]['scene_fps']:.2f} scene time")
+    ratio = res["mujoco", False]["scene_fps"] / res["pyrender", False]["scene_fps"]
     print(f"mujoco/pyrender scene ratio {ratio:.2f}")
 
 

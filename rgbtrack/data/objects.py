@@ -99,11 +99,6 @@ class ObjectModel:
         """(S, 4, 4) the symmetries in the user's mesh frame (where its ground-truth poses live)."""
         return self.T_user_centred @ self.symmetries @ self.T_centred_user
 
-    @property
-    def points_user(self) -> np.ndarray:
-        """(V, 3) the mesh's vertices in the user's mesh frame, metres (pose errors take ``model_points_user``)."""
-        return np.asarray(self.mesh.vertices, np.float64) + self.offset
-
     def model_points(self, n: int = MODEL_POINTS) -> np.ndarray:
         """(n, 3) float64 model points of the pose errors in the centred frame, metres: ``surface_sample``
         of the mesh, computed once per n (read-only; the same points in every call and process)."""

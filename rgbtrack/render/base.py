@@ -85,6 +85,22 @@ class Renderer(ABC):
         ``only``: draw just that mesh (for masks); ``rgb``: False when only depth is needed.
         """
 
+    def set_texture(self, mesh_id: int, image: np.ndarray) -> None:
+        """Replace the texture image of a textured mesh (e.g. per scene), without reloading the meshes.
+
+        image: (H, W, 3) uint8 RGB; resized to the mesh's texture size where the backend needs it.
+        """
+        if not 0 <= mesh_id < len(self.meshes):
+            raise ValueError(f"set_texture: no mesh {mesh_id} (the renderer has {len(self.meshes)})")
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] < 3 or image.dtype != np.uint8:
+            raise ValueError(f"set_texture: need an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
+        self._set_texture(mesh_id, image)
+
+    @abstractmethod
+    def _set_texture(self, mesh_id: int, image: np.ndarray) -> None:
+        """Upload a new texture image for mesh ``mesh_id`` (ValueError if it has no texture)."""
+
     def close(self) -> None:  # noqa: B027 - optional for backends
         """Free GL resources (optional; the process exit frees them too)."""
 

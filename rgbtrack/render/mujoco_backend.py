@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import math
 
+import cv2
 import mujoco
 import numpy as np
 import trimesh
@@ -22,6 +23,8 @@ from rgbtrack.render.base import MAX_LIGHTS, T_GL_CV, Renderer, gl_frustum
 from rgbtrack.render.types import SceneState
 
 HIDDEN_GROUP = 3
+DEFAULT_SPECULAR, DEFAULT_SHININESS = 0.2, 0.3
+SHADOW_MAP = 2048  # texels per side of the shadow map when shadows are on
 _GL_CONTEXT = None
 
 
@@ -81,26 +84,42 @@ def _mesh_assets(i: int, mesh: trimesh.Trimesh) -> tuple[dict[str, bytes], str, 
         lines += [f"f {a} {b} {c}" for a, b, c in mesh.faces + 1]
     assets = {f"m{i}.obj": ("\n".join(lines) + "\n").encode()}
     asset_xml = f'<mesh name="m{i}" file="m{i}.obj" inertia="shell"/>'
+    # every geom has its own material, so that specular and shininess can vary per mesh and frame
+    material = f'<material name="mat{i}" specular="{DEFAULT_SPECULAR}" shininess="{DEFAULT_SHININESS}"'
     if image is not None:
         buf = io.BytesIO()
         image.convert("RGB").save(buf, format="PNG")
         assets[f"t{i}.png"] = buf.getvalue()
-        asset_xml += (
-            f'<texture name="t{i}" type="2d" file="t{i}.png"/>'
-            f'<material name="mat{i}" texture="t{i}" specular="0.2" shininess="0.3"/>'
-        )
+        asset_xml += f'<texture name="t{i}" type="2d" file="t{i}.png"/>{material} texture="t{i}"/>'
         geom_xml = f'<geom type="mesh" mesh="m{i}" material="mat{i}" contype="0" conaffinity="0"/>'
     else:
-        geom_xml = f'<geom type="mesh" mesh="m{i}" rgba="{rgba}" contype="0" conaffinity="0"/>'
+        asset_xml += f"{material}/>"
+        geom_xml = f'<geom type="mesh" mesh="m{i}" material="mat{i}" rgba="{rgba}" contype="0" conaffinity="0"/>'
     return assets, asset_xml, geom_xml
 
 
-class MujocoRenderer(Renderer):
-    """Offscreen MuJoCo rendering (EGL). Sizes up to ``max_size`` (width, height) pixels."""
+_SPOT, _DIRECTIONAL = mujoco.mjtLightType.mjLIGHT_SPOT, mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
 
-    def __init__(self, max_size: tuple[int, int] = (1280, 1024)) -> None:
+
+def _fit(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(height, width, 3) uint8 RGB from any RGB(A) image (resized when its size differs)."""
+    img = np.ascontiguousarray(np.asarray(image, np.uint8)[..., :3])
+    if img.shape[:2] != (height, width):
+        img = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+    return img
+
+
+class MujocoRenderer(Renderer):
+    """Offscreen MuJoCo rendering (EGL). Sizes up to ``max_size`` (width, height) pixels.
+
+    ``shadows=True`` gives lights with ``cast_shadow`` a shadow map (``scripts/bench_render.py`` measures
+    the cost); without it no light casts shadows.
+    """
+
+    def __init__(self, max_size: tuple[int, int] = (1280, 1024), shadows: bool = False) -> None:
         super().__init__()
         self.max_size = tuple(int(s) for s in max_size)
+        self.shadows = bool(shadows)
         self._gl = _gl_context()
         self._gl.make_current()
         self._model = None
@@ -124,7 +143,7 @@ class MujocoRenderer(Renderer):
           <statistic extent="1" center="0 0 0"/>
           <visual>
             <global offwidth="{w}" offheight="{h}" ipd="0"/>
-            <quality shadowsize="0" offsamples="0"/>
+            <quality shadowsize="{SHADOW_MAP if self.shadows else 0}" offsamples="0"/>
             <map znear="{self.near}" zfar="{self.far}"/>
             <headlight active="1" diffuse="0 0 0" specular="0 0 0" ambient="0.3 0.3 0.3"/>
           </visual>
@@ -134,6 +153,10 @@ class MujocoRenderer(Renderer):
         self._model = mujoco.MjModel.from_xml_string(xml, assets)
         self._data = mujoco.MjData(self._model)
         self._default_rgba = self._model.geom_rgba.copy()
+        self._default_mat = np.stack([self._model.mat_specular, self._model.mat_shininess,
+                                      self._model.mat_metallic], axis=1)
+        # mesh index -> texture id (-1: untextured), for per-scene texture swaps
+        self._texid = self._model.mat_texid[self._model.geom_matid][:, mujoco.mjtTextureRole.mjTEXROLE_RGB]
         self._scene = mujoco.MjvScene(self._model, maxgeom=len(meshes) + 8)
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = 0
@@ -156,6 +179,9 @@ class MujocoRenderer(Renderer):
         visible = state.visible.copy() if only is None else np.arange(len(self.meshes)) == only
         m.geom_group[:] = np.where(visible, 0, HIDDEN_GROUP)
         m.geom_rgba[:] = self._default_rgba if state.rgba is None else state.rgba
+        mat = self._default_mat if state.materials is None else state.materials
+        mat_ids = m.geom_matid  # geom i has material i
+        m.mat_specular[mat_ids], m.mat_shininess[mat_ids], m.mat_metallic[mat_ids] = mat.T
         m.vis.headlight.ambient[:] = state.ambient
         for j in range(MAX_LIGHTS):
             on = j < len(state.lights)
@@ -164,10 +190,12 @@ class MujocoRenderer(Renderer):
                 light = state.lights[j]
                 p = T_GL_CV[:3, :3] @ light.position
                 m.light_pos[j] = p
-                # aim at a point 0.7 m in front of the camera, where objects usually are
-                aim = np.array([0.0, 0.0, -0.7]) - p
+                aim = T_GL_CV[:3, :3] @ light.target - p
                 m.light_dir[j] = aim / max(np.linalg.norm(aim), 1e-9)
                 m.light_diffuse[j] = light.color
+                m.light_specular[j] = light.color  # highlights in the light's colour; materials scale them
+                m.light_type[j] = _DIRECTIONAL if light.directional else _SPOT
+                m.light_castshadow[j] = self.shadows and light.cast_shadow
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)  # camera and light poses are not part of mj_kinematics
         mujoco.mjv_updateScene(m, d, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
@@ -189,6 +217,20 @@ class MujocoRenderer(Renderer):
         depth = (n * f / (f - zbuf * (f - n))).astype(np.float32)
         depth[zbuf >= 1.0] = 0.0
         return (None if color is None else np.ascontiguousarray(color[::-1])), depth
+
+    def _set_texture(self, mesh_id: int, image: np.ndarray) -> None:
+        m = self._model
+        tex = int(self._texid[mesh_id])
+        if tex < 0:
+            raise ValueError(f"set_texture: mesh {mesh_id} has no texture")
+        h, w, c = m.tex_height[tex], m.tex_width[tex], m.tex_nchannel[tex]
+        img = _fit(image, w, h)
+        if c == 4:
+            img = np.concatenate([img, np.full((h, w, 1), 255, np.uint8)], axis=2)
+        adr = m.tex_adr[tex]
+        m.tex_data[adr : adr + h * w * c] = img.reshape(-1)
+        self._gl.make_current()
+        mujoco.mjr_uploadTexture(m, self._mjr, tex)
 
     def close(self) -> None:
         if self._model is not None:

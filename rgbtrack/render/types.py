@@ -6,18 +6,29 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# Columns of ``SceneState.materials``: each backend maps them to its own shading model (MuJoCo's
+# specular / shininess, pyrender's metallic-roughness PBR with roughness = 1 - shininess).
+MATERIAL_FIELDS = ("specular", "shininess", "metallic")
+LIGHT_AIM = (0.0, 0.0, 0.7)  # where lights point by default: 0.7 m in front of the camera, where objects are
+
 
 @dataclass
 class Light:
-    """A point light, in the camera frame (OpenCV axes), metres.
+    """A point or directional light, in the camera frame (OpenCV axes), metres.
 
     Attributes:
-        position: (3,) light position.
+        position: (3,) light position (a directional light shines from there towards ``target``).
         color: (3,) linear RGB intensity, about 0..1 per channel for a light at ~1 m.
+        directional: parallel rays along ``target - position`` instead of a point source.
+        cast_shadow: the light casts shadows where the backend was built with shadows on.
+        target: (3,) the point the light is aimed at.
     """
 
     position: np.ndarray
     color: np.ndarray
+    directional: bool = False
+    cast_shadow: bool = False
+    target: np.ndarray = field(default_factory=lambda: np.array(LIGHT_AIM))
 
 
 @dataclass
@@ -31,7 +42,9 @@ class SceneState:
         visible: (N,) bool, which meshes take part in this frame.
         K: (3, 3) intrinsics; width, height: image size in pixels.
         lights: up to ``MAX_LIGHTS`` point lights; ambient: (3,) ambient RGB.
-        rgba: (N, 4) colour of each untextured mesh, or None for the colours the meshes came with.
+        rgba: (N, 4) colour of each mesh, or None for the colours the meshes came with; textured meshes
+            multiply their texture by it (a colour shift).
+        materials: (N, 3) per-mesh ``MATERIAL_FIELDS`` in [0, 1], or None for the backend's defaults.
     """
 
     T_cam_mesh: np.ndarray
@@ -42,6 +55,7 @@ class SceneState:
     lights: list[Light] = field(default_factory=list)
     ambient: np.ndarray = field(default_factory=lambda: np.full(3, 0.3))
     rgba: np.ndarray | None = None
+    materials: np.ndarray | None = None
 
 
 @dataclass

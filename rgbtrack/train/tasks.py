@@ -85,8 +85,7 @@ class ValFrame:
         return CropTarget(self.rgb, self.K, self.depth if depth else None, self.mesh_id, self.radius, T)
 
 
-def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSet, n: int,
-                    max_points: int = 1000) -> list[ValFrame]:
+def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSet, n: int) -> list[ValFrame]:
     """Up to n instances spread evenly over the held-out scenes."""
     pick = np.unique(np.linspace(0, len(instances) - 1, min(n, len(instances))).round().astype(int))
     frames = []
@@ -94,12 +93,10 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSe
         inst = instances[i]
         f = ds.read_frame(inst.scene_id, inst.im_id)
         obj = objects[inst.obj_id]
-        verts = np.asarray(obj.mesh.vertices)
-        step = max(1, len(verts) // max_points)
         frames.append(ValFrame(
             rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=obj.to_centred(f.gts[inst.gt_id].T_cam_obj),
             obj_id=inst.obj_id, mesh_id=objects.index(inst.obj_id), radius=obj.radius,
-            symmetries=obj.symmetries, points=verts[::step], mask=f.masks_visib[inst.gt_id],
+            symmetries=obj.symmetries, points=obj.model_points(), mask=f.masks_visib[inst.gt_id],
         ))
     return frames
 

@@ -70,7 +70,8 @@ def test_ids_meshes_and_frames(bop_root):
     for obj_id, o in objects.items():
         np.testing.assert_allclose(o.offset, OFFSETS[obj_id], atol=1e-6)  # kept, so poses stay in BOP's frame
         np.testing.assert_allclose(o.mesh.bounds.mean(0), 0, atol=1e-9)
-        np.testing.assert_allclose(np.sort(o.points_user, 0), np.sort(_meshes()[obj_id].vertices, 0), atol=1e-6)
+        user = np.asarray(o.mesh.vertices) + o.offset
+        np.testing.assert_allclose(np.sort(user, 0), np.sort(_meshes()[obj_id].vertices, 0), atol=1e-6)
     with pytest.raises(ValueError, match="object 4 is not in the dataset"):
         objects.index(4)
 

@@ -44,7 +44,7 @@ def _tracker(est, seq, registration=None, **settings):
 
 def _adds_user(T_user, seq, obj, i):
     """ADD-S (m) of a pose in the user's mesh frame against frame i's ground truth."""
-    pts = np.asarray(obj.mesh.vertices)[::10] + obj.offset
+    pts = obj.model_points_user()
     G = seq.gt_pose(i)
     return adds(T_user[:3, :3], T_user[:3, 3], G[:3, :3], G[:3, 3], pts)
 

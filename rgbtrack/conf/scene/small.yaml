@@ -1,10 +1,9 @@
-# Small images and short scenes, for tests and quick looks
+# Small images and short scenes, for tests and quick looks (focal lengths scale with the width)
 defaults:
   - default
   - _self_
 width: 160
 height: 120
-focal: [130.0, 170.0]
 principal_jitter: 3.0
 images_per_scene: 5
 distractors_per_scene: [1, 3]

@@ -1,7 +1,8 @@
 """The meshes one generator process renders and simulates: targets, distractors, occluders and floors.
 
-The pool is built once per process (seeded), handed to the renderer once, and each scene picks from it:
-re-creating GL meshes per scene would cost more than rendering the scene.
+The pool's geometry is built once per process (seeded), handed to the renderer once, and each scene picks
+from it: re-creating GL meshes per scene would cost more than rendering the scene. What the textured
+meshes look like is redrawn per scene (``scenes.sample_look``, uploaded with ``Renderer.set_texture``).
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ class PoolMesh:
         kind: "target", "distractor", "occluder" or "floor".
         mesh: metres, centred (targets: the ``ObjectModel`` mesh).
         obj_id: BOP object id for targets (1-based), 0 otherwise.
-        textured: whether it carries a texture (colour jitter then leaves it white).
+        textured: whether it carries a texture (colour jitter then only tints it).
         hull: (V, 3) convex-hull vertices, the collision shape in physics.
+        texture_size: side of the square texture image redrawn per scene (0: not redrawn).
     """
 
     kind: str
@@ -33,6 +35,7 @@ class PoolMesh:
     obj_id: int
     textured: bool
     hull: np.ndarray
+    texture_size: int = 0
 
     @property
     def diameter(self) -> float:
@@ -78,15 +81,17 @@ def _hull(mesh: trimesh.Trimesh) -> np.ndarray:
 def build_pool(
     objects: list[ObjectModel],
     rng: np.random.Generator,
-    n_distractors: int = 16,
+    n_distractors: int = 32,
     n_floors: int = 4,
     distractor_size: tuple[float, float] = (0.03, 0.15),
     floor_size: float = 4.0,
     texture_size: int = 128,
+    floor_texture_size: int = 256,
 ) -> list[PoolMesh]:
     """Targets first (obj_id = position + 1), then distractors, one occluder board, and floors.
 
-    Half the distractors get a procedural texture, the others a colour chosen per scene.
+    Half the distractors are textured, the others get a colour per scene; the textures made here are
+    placeholders of the right size, replaced per scene.
     """
     pool = [PoolMesh("target", o.mesh, i + 1, o.textured, _hull(o.mesh)) for i, o in enumerate(objects)]
     for j in range(n_distractors):
@@ -94,12 +99,12 @@ def build_pool(
         textured = j % 2 == 0
         if textured:
             m = _textured(m, procedural_texture(rng, texture_size), _planar_uv(m))
-        pool.append(PoolMesh("distractor", m, 0, textured, _hull(m)))
+        pool.append(PoolMesh("distractor", m, 0, textured, _hull(m), texture_size * textured))
     # a thin board that sequence mode slides in front of the target (sized per scene by placement depth)
     board = trimesh.creation.box((0.3, 0.3, 0.01))
     board = trimesh.Trimesh(board.vertices[board.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3))
     board = _textured(board, procedural_texture(rng, texture_size), _planar_uv(board))
-    pool.append(PoolMesh("occluder", board, 0, True, _hull(board)))
+    pool.append(PoolMesh("occluder", board, 0, True, _hull(board), texture_size))
     for _ in range(n_floors):
         h = floor_size / 2
         quad = trimesh.Trimesh(
@@ -107,8 +112,8 @@ def build_pool(
         )
         tiles = floor_size / rng.uniform(0.2, 1.0)  # texture repeats: a tile is 0.2..1 m
         uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) * min(tiles, 1.0)
-        floor = _textured(quad, procedural_texture(rng, 256), uv)
-        pool.append(PoolMesh("floor", floor, 0, True, quad.vertices.copy()))
+        floor = _textured(quad, procedural_texture(rng, floor_texture_size), uv)
+        pool.append(PoolMesh("floor", floor, 0, True, quad.vertices.copy(), floor_texture_size))
     return pool
 
 

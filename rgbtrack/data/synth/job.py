@@ -25,10 +25,20 @@ from rgbtrack.data.demo_layout import write_demo_frame, write_demo_mesh
 from rgbtrack.data.io import atomic_dir, remove_stale_tmp, write_json_atomic
 from rgbtrack.data.layouts import BOP_PATHS, DEMO_PATHS, GEN_PATHS, GEN_SPLIT, MM_PER_M, write_cam_K
 from rgbtrack.data.objects import ObjectModel, load_object
+from rgbtrack.data.photos import photo_library
 from rgbtrack.data.synth.assets import PoolMesh, build_pool
 from rgbtrack.data.synth.difficulty import sequence_difficulty
-from rgbtrack.data.synth.scenes import SceneConfig, SynthFrame, scene_rng, sequence_scene, training_scene
-from rgbtrack.data.synth.textures import background_from_files, list_images, procedural_background
+from rgbtrack.data.synth.scenes import (
+    SceneConfig,
+    SceneLook,
+    SynthFrame,
+    sample_look,
+    scene_rng,
+    sequence_scene,
+    training_scene,
+)
+from rgbtrack.data.synth.sensor import apply_sensor, motion_blur, sample_sensor
+from rgbtrack.data.synth.textures import list_images
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.se3 import rotation_angle
 
@@ -150,18 +160,37 @@ def _init_worker(job: GenJob, objects: list[ObjectModel] | None = None) -> None:
 
     objects = objects if objects is not None else load_objects(job)
     pool = build_pool(objects, np.random.default_rng(job.seed))  # same pool in every worker: determinism
-    renderer = make_renderer(job.renderer, **job.renderer_args)
+    # shadows on where the scene asks for them, unless the renderer group says otherwise
+    renderer = make_renderer(job.renderer, **{"shadows": job.scene.p_shadow > 0, **job.renderer_args})
     renderer.set_meshes([p.mesh for p in pool])
-    bg_files = list_images(job.backgrounds) if job.backgrounds is not None else None
-    _W.update(job=job, objects=objects, pool=pool, renderer=renderer, bg_files=bg_files)
+    photos = photo_library(job.backgrounds)
+    _W.update(job=job, objects=objects, pool=pool, renderer=renderer, photos=photos)
 
 
-def render_frame(renderer, frame: SynthFrame, background: np.ndarray):
+def scene_content(job: GenJob, pool: list[PoolMesh], photos: list[np.ndarray], n_objects: int, scene_id: int,
+                  n_frames: int) -> tuple[np.random.Generator, SceneLook, list[SynthFrame]]:
+    """Everything scene ``scene_id`` of the job shows, drawn from its own generator (returned: sequences
+    draw their sensor noise from it after the frames)."""
+    rng = scene_rng(job.seed, scene_id, job.mode)
+    look = sample_look(rng, pool, job.scene, photos)
+    if job.mode == "train":
+        frames = list(training_scene(pool, job.scene, rng, n_frames, photos))
+    else:
+        frames = list(sequence_scene(pool, job.scene, rng, scene_id % n_objects, photos))
+    return rng, look, frames
+
+
+def apply_look(renderer, look: SceneLook) -> None:
+    for mesh_id, image in look.textures.items():
+        renderer.set_texture(mesh_id, image)
+
+
+def render_frame(renderer, frame: SynthFrame):
     """Render one frame: (rgb with the background composited, depth, amodal masks, visible masks)."""
     out = renderer.render(frame.state, mask_ids=frame.target_ids, amodal=True)
     rgb, depth = out.rgb[0], out.depth[0]
     empty = depth == 0
-    rgb[empty] = background[empty]
+    rgb[empty] = frame.background[empty]
     # like a depth sensor's range: far floor beyond what the BOP depth PNG holds becomes "no depth"
     depth[depth > MAX_DEPTH_M] = 0.0
     visib = np.stack([out.instance[0] == j + 1 for j in range(len(frame.target_ids))])
@@ -179,13 +208,6 @@ def outside_fraction(renderer, frame: SynthFrame, k: int) -> float:
     return float(1 - inside / total) if total else 1.0
 
 
-def _background(rng: np.random.Generator, cfg: SceneConfig) -> np.ndarray:
-    files = _W["bg_files"]
-    if files:
-        return background_from_files(rng, files, cfg.width, cfg.height)
-    return procedural_background(rng, cfg.width, cfg.height)
-
-
 def make_scene(task: tuple[int, int]) -> dict:
     """Generate and write one scene; returns its statistics."""
     scene_id, n_frames = task
@@ -193,15 +215,13 @@ def make_scene(task: tuple[int, int]) -> dict:
     pool: list[PoolMesh] = _W["pool"]
     renderer = _W["renderer"]
     cfg = job.scene
-    rng = scene_rng(job.seed, scene_id)
-    bg = _background(rng, cfg)
+    rng, look, frames = scene_content(job, pool, _W["photos"], len(_W["objects"]), scene_id, n_frames)
+    apply_look(renderer, look)
     final = scene_dir(job.out, GEN_SPLIT[job.mode], scene_id)
     stats = {"scene_id": scene_id, "frames": 0, "visib": [], "centre_px": [], "rot_deg": [], "outside": []}
-    if job.mode == "train":
-        frames = training_scene(pool, cfg, rng, n_frames)
-    else:
-        target = scene_id % len(_W["objects"])
-        frames = sequence_scene(pool, cfg, rng, target)
+    sensor = None
+    if job.mode == "sequence":  # a camera's response; training images get it at training time
+        sensor = sample_sensor(rng, cfg.exposure, cfg.noise_std, cfg.white_balance, cfg.gamma)
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(BopSceneWriter(stack.enter_context(atomic_dir(final, overwrite=True)),
                                                     rgb_ext=job.rgb_ext, depth_scale=DEPTH_SCALE))
@@ -212,9 +232,16 @@ def make_scene(task: tuple[int, int]) -> dict:
         # encoding and writing run on a thread (cv2 and file I/O release the GIL) while the next frame renders
         io_thread = stack.enter_context(ThreadPoolExecutor(1))
         pending = []
-        R_prev = None
+        R_prev, c_prev = None, None
         for im_id, frame in enumerate(frames):
-            rgb, depth, full, visib = render_frame(renderer, frame, bg)
+            rgb, depth, full, visib = render_frame(renderer, frame)
+            if sensor is not None:
+                c = frame.state.K @ frame.T_cam_obj[0][:3, 3]
+                c = c[:2] / c[2]
+                if c_prev is not None:
+                    rgb = motion_blur(rgb, visib[0], c - c_prev, sensor.exposure)
+                rgb = apply_sensor(rgb, sensor, rng)
+                c_prev = c
             gts = [GTPose(o, T) for o, T in zip(frame.obj_ids, frame.T_cam_obj, strict=True)]
             camera = CameraInfo(frame.state.K, T_cam_world=frame.T_cam_world)
             pending.append(io_thread.submit(writer.add_frame, im_id, rgb, depth, camera, gts, full, visib))

@@ -5,8 +5,11 @@ Two modes share the sampling of lights, colours, floors and cameras:
   a new camera on a hemisphere around them, at moments spread over the simulated fall;
 - ``sequence_scene``: one target carried along a scripted path (smooth, fast, behind an occluder board,
   partly out of the frame) in front of a fixed camera, for tracking.
-Every scene draws from ``np.random.default_rng((seed, scene_id))``: the same seed gives the same scene
-whichever worker or shard makes it, and a resumed run makes exactly the missing ones.
+Every scene draws from ``scene_rng(seed, scene_id, mode)``: the same seed gives the same scene whichever
+worker or shard makes it, and a resumed run makes exactly the missing ones. The two modes draw from
+separate streams, so sequences never repeat a training scene's look even with the same seed. What a scene
+looks like (textures of distractors, floors and the occluder, materials, lights, backgrounds) is drawn per
+scene, per frame for backgrounds of training scenes, from procedural patterns and real photographs.
 """
 
 from __future__ import annotations
@@ -17,29 +20,43 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.data.photos import photo_crop
 from rgbtrack.data.synth.assets import PoolMesh, indices
 from rgbtrack.data.synth.physics import BodySpec, PhysicsScene
+from rgbtrack.data.synth.textures import procedural_background, procedural_texture
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.render.types import Light, SceneState
 
 
 @dataclass
 class SceneConfig:
-    """Randomisation ranges of gen_data (the ``scene`` config group); metres, degrees where named."""
+    """Randomisation ranges of gen_data (the ``scene`` config group, conf/scene/default.yaml documents each);
+    metres, degrees and kelvin where named. Focal lengths are in pixels at 640 px width (scaled with it)."""
 
     width: int = 640
     height: int = 480
-    focal: tuple[float, float] = (520.0, 680.0)
+    focal: tuple[float, float] = (400.0, 1400.0)
     principal_jitter: float = 10.0
     images_per_scene: int = 25
     targets_per_scene: tuple[int, int] = (1, 3)
     distractors_per_scene: tuple[int, int] = (2, 8)
     camera_distance: tuple[float, float] = (0.3, 1.5)
-    camera_elevation_deg: tuple[float, float] = (10.0, 80.0)
+    camera_elevation_deg: tuple[float, float] = (-40.0, 85.0)
+    camera_roll_deg: float = 45.0
     look_at_jitter: float = 0.05
+    p_held: float = 0.35
+    held_height: tuple[float, float] = (0.2, 0.6)
     lights: tuple[int, int] = (1, 4)
-    light_intensity: tuple[float, float] = (0.3, 1.0)
-    ambient: tuple[float, float] = (0.1, 0.45)
+    p_directional: float = 0.5
+    light_temperature_k: tuple[float, float] = (2700.0, 7000.0)
+    light_intensity: tuple[float, float] = (0.15, 1.6)
+    ambient: tuple[float, float] = (0.05, 0.5)
+    p_shadow: float = 0.5
+    specular: tuple[float, float] = (0.0, 0.8)
+    shininess: tuple[float, float] = (0.0, 0.9)
+    metallic: tuple[float, float] = (0.0, 0.6)
+    color_shift: float = 0.15
+    p_photo: float = 0.5
     p_floor: float = 0.85
     drop_height: tuple[float, float] = (0.05, 0.35)
     spread: float = 0.15
@@ -53,6 +70,11 @@ class SceneConfig:
         ["smooth", 8],
     ])
     seq_depth: tuple[float, float] = (0.45, 0.8)
+    seq_elevation_deg: tuple[float, float] = (-20.0, 45.0)
+    exposure: tuple[float, float] = (0.0, 0.6)
+    noise_std: tuple[float, float] = (0.0, 6.0)
+    white_balance: float = 0.12
+    gamma: tuple[float, float] = (0.8, 1.25)
 
 
 @dataclass
@@ -64,12 +86,14 @@ class SynthFrame:
         target_ids: pool indices of the annotated objects, in annotation (gt_id) order.
         obj_ids: their BOP object ids.
         T_cam_world: (4, 4) the camera's extrinsics.
+        background: (H, W, 3) uint8 image behind everything rendered.
     """
 
     state: SceneState
     target_ids: list[int]
     obj_ids: list[int]
     T_cam_world: np.ndarray
+    background: np.ndarray
 
     @property
     def T_cam_obj(self) -> np.ndarray:
@@ -77,8 +101,44 @@ class SynthFrame:
         return self.state.T_cam_mesh[self.target_ids]
 
 
-def scene_rng(seed: int, scene_id: int) -> np.random.Generator:
-    return np.random.default_rng((int(seed), int(scene_id)))
+MODE_STREAMS = {"train": 0, "sequence": 1}
+
+
+def scene_rng(seed: int, scene_id: int, mode: str) -> np.random.Generator:
+    """The generator of one scene: one stream per (seed, mode, scene)."""
+    return np.random.default_rng((int(seed), MODE_STREAMS[mode], int(scene_id)))
+
+
+@dataclass
+class SceneLook:
+    """What one scene looks like beyond poses: new texture images of pool meshes (pool index -> (H, W, 3)
+    uint8), uploaded to the renderer before the scene's frames are drawn."""
+
+    textures: dict[int, np.ndarray]
+
+
+def sample_texture(rng: np.random.Generator, photos: list[np.ndarray], p_photo: float, size: int) -> np.ndarray:
+    """(size, size, 3) uint8: a photograph crop with probability ``p_photo``, else a procedural pattern."""
+    if photos and rng.random() < p_photo:
+        return photo_crop(rng, photos, size, size)
+    return procedural_texture(rng, size)
+
+
+def sample_background(rng: np.random.Generator, cfg: SceneConfig, photos: list[np.ndarray]) -> np.ndarray:
+    """(H, W, 3) uint8 backdrop: a photograph crop with probability ``p_photo``, else a procedural clutter."""
+    if photos and rng.random() < cfg.p_photo:
+        return photo_crop(rng, photos, cfg.width, cfg.height)
+    return procedural_background(rng, cfg.width, cfg.height)
+
+
+def sample_look(rng: np.random.Generator, pool: list[PoolMesh], cfg: SceneConfig,
+                photos: list[np.ndarray]) -> SceneLook:
+    """New textures for every textured distractor, the occluder and the floors (targets keep theirs)."""
+    textures = {}
+    for i, p in enumerate(pool):
+        if p.textured and p.kind != "target":
+            textures[i] = sample_texture(rng, photos, cfg.p_photo, p.texture_size)
+    return SceneLook(textures)
 
 
 WORLD_UP = (0.0, 0.0, 1.0)
@@ -96,44 +156,71 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=WORLD_UP) -> np.ndarray:
 
 
 def sample_intrinsics(rng: np.random.Generator, cfg: SceneConfig) -> np.ndarray:
-    f = rng.uniform(*cfg.focal)
+    f = rng.uniform(*cfg.focal) * cfg.width / 640
     c = np.array([cfg.width, cfg.height]) / 2 - 0.5 + rng.uniform(-1, 1, 2) * cfg.principal_jitter
     return np.array([[f, 0, c[0]], [0, f, c[1]], [0, 0, 1.0]])
 
 
 def sample_camera(rng: np.random.Generator, cfg: SceneConfig, centre: np.ndarray) -> np.ndarray:
-    """T_world_cam on a hemisphere (distance, elevation ranges) around ``centre``, with a random roll."""
+    """T_world_cam on a sphere band (distance, elevation ranges; below 0: from under the objects) around
+    ``centre``, with a random roll."""
     d = rng.uniform(*cfg.camera_distance)
     el = np.radians(rng.uniform(*cfg.camera_elevation_deg))
     az = rng.uniform(0, 2 * np.pi)
     eye = centre + d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     T = look_at(eye, centre + rng.normal(0, cfg.look_at_jitter, 3))
-    roll = Rotation.from_rotvec([0, 0, rng.uniform(-np.pi / 6, np.pi / 6)]).as_matrix()
+    roll = Rotation.from_rotvec([0, 0, np.radians(rng.uniform(-1, 1) * cfg.camera_roll_deg)]).as_matrix()
     T[:3, :3] = T[:3, :3] @ roll
     return T
 
 
+def kelvin_to_rgb(kelvin: float) -> np.ndarray:
+    """(3,) RGB in [0, 1] (max 1) of a black body at ``kelvin`` (Tanner Helland's fit, 1000-40000 K)."""
+    t = kelvin / 100.0
+    r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
+    g = 99.4708025861 * np.log(t) - 161.1195681661 if t <= 66 else 288.1221695283 * (t - 60) ** -0.0755148492
+    b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * np.log(t - 10) - 305.0447927307)
+    rgb = np.clip([r, g, b], 0, 255) / 255.0
+    return rgb / rgb.max()
+
+
 def sample_lights(rng: np.random.Generator, cfg: SceneConfig, T_cam_world: np.ndarray,
                   centre: np.ndarray) -> tuple[list[Light], np.ndarray]:
+    """1-4 point or directional lights around ``centre`` (world), colour temperatures and intensities drawn
+    from the config, shadows for the whole scene with probability ``p_shadow``; and the ambient RGB."""
+    shadows = rng.random() < cfg.p_shadow
+    target = T_cam_world[:3, :3] @ centre + T_cam_world[:3, 3]
     lights = []
     for _ in range(rng.integers(cfg.lights[0], cfg.lights[1] + 1)):
         d = rng.uniform(0.5, 2.0)
         el = np.radians(rng.uniform(20, 90))
         az = rng.uniform(0, 2 * np.pi)
         p_world = centre + d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        tint = rng.uniform(0.8, 1.0, 3)
-        lights.append(Light(position=T_cam_world[:3, :3] @ p_world + T_cam_world[:3, 3],
-                            color=tint * rng.uniform(*cfg.light_intensity)))
-    return lights, np.full(3, rng.uniform(*cfg.ambient))
+        colour = kelvin_to_rgb(rng.uniform(*cfg.light_temperature_k)) * rng.uniform(*cfg.light_intensity)
+        lights.append(Light(position=T_cam_world[:3, :3] @ p_world + T_cam_world[:3, 3], color=colour,
+                            directional=bool(rng.random() < cfg.p_directional), cast_shadow=shadows,
+                            target=target))
+    ambient = rng.uniform(*cfg.ambient) * kelvin_to_rgb(rng.uniform(*cfg.light_temperature_k))
+    return lights, ambient
 
 
-def sample_colors(rng: np.random.Generator, pool: list[PoolMesh]) -> np.ndarray:
-    """(N, 4) per-scene colours: textured meshes stay white (texture unchanged), others random."""
+def sample_colors(rng: np.random.Generator, pool: list[PoolMesh], cfg: SceneConfig) -> np.ndarray:
+    """(N, 4) per-scene colours: textured meshes a colour shift of their texture within ``color_shift``
+    (a tint, white balance of the paint), the others any colour."""
     rgba = np.ones((len(pool), 4))
     for i, p in enumerate(pool):
-        if not p.textured:
+        if p.textured:
+            shift = rng.uniform(1 - cfg.color_shift, 1 + cfg.color_shift, 3)
+            rgba[i, :3] = shift / max(1.0, shift.max())
+        else:
             rgba[i, :3] = rng.uniform(0.05, 1.0, 3)
     return rgba
+
+
+def sample_materials(rng: np.random.Generator, n: int, cfg: SceneConfig) -> np.ndarray:
+    """(N, 3) per-scene ``MATERIAL_FIELDS`` (specular, shininess, metallic) of each pool mesh."""
+    return np.stack([rng.uniform(*cfg.specular, n), rng.uniform(*cfg.shininess, n), rng.uniform(*cfg.metallic, n)],
+                    axis=1)
 
 
 class _Frames:
@@ -143,13 +230,15 @@ class _Frames:
                  cfg: SceneConfig, targets: list[int]) -> None:
         self.pool, self.bodies, self.cfg = pool, bodies, cfg
         self.targets = targets
-        self.rgba = sample_colors(rng, pool)
+        self.rgba = sample_colors(rng, pool, cfg)
+        self.materials = sample_materials(rng, len(pool), cfg)
         floors = indices(pool, "floor")
         self.floor = int(rng.choice(floors)) if len(floors) and rng.random() < cfg.p_floor else None
         self.T_world_floor = make_T(Rotation.from_rotvec([0, 0, rng.uniform(0, 2 * np.pi)]).as_matrix(), [0, 0, 0])
 
     def frame(self, T_world_bodies: np.ndarray, T_world_cam: np.ndarray, K: np.ndarray,
-              lights: list[Light], ambient: np.ndarray) -> SynthFrame:
+              lights: list[Light], ambient: np.ndarray, background: np.ndarray) -> SynthFrame:
+        """The frame's state; the floor is left out when the camera is under it."""
         T_cam_world = np.linalg.inv(T_world_cam)
         n = len(self.pool)
         T_cam_mesh = np.tile(np.eye(4), (n, 1, 1))
@@ -157,39 +246,53 @@ class _Frames:
         for spec, T in zip(self.bodies, T_world_bodies, strict=True):
             T_cam_mesh[spec.pool_index] = T_cam_world @ T
             visible[spec.pool_index] = True
-        if self.floor is not None:
+        if self.floor is not None and T_world_cam[2, 3] > 0:
             T_cam_mesh[self.floor] = T_cam_world @ self.T_world_floor
             visible[self.floor] = True
         state = SceneState(T_cam_mesh=T_cam_mesh, visible=visible, K=K, width=self.cfg.width,
-                           height=self.cfg.height, lights=lights, ambient=ambient, rgba=self.rgba)
+                           height=self.cfg.height, lights=lights, ambient=ambient, rgba=self.rgba,
+                           materials=self.materials)
         return SynthFrame(state=state, target_ids=list(self.targets),
-                          obj_ids=[self.pool[t].obj_id for t in self.targets], T_cam_world=T_cam_world)
+                          obj_ids=[self.pool[t].obj_id for t in self.targets], T_cam_world=T_cam_world,
+                          background=background)
 
 
-def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Generator,
-                   n_frames: int) -> Iterator[SynthFrame]:
-    """Frames of one physics episode: bodies dropped/thrown/pushed, a new camera for every frame."""
+def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Generator, n_frames: int,
+                   photos: list[np.ndarray]) -> Iterator[SynthFrame]:
+    """Frames of one scene, a new camera and background for every frame: with probability ``p_held`` the
+    targets are held in the air (the poses hand-held tracking sees: any orientation, no support), else a
+    physics episode of bodies dropped, thrown or pushed onto the floor."""
     targets_all, distractors = indices(pool, "target"), indices(pool, "distractor")
     k = rng.integers(cfg.targets_per_scene[0], min(cfg.targets_per_scene[1], len(targets_all)) + 1)
     targets = [int(t) for t in rng.choice(targets_all, size=k, replace=False)]
     n_d = min(len(distractors), rng.integers(cfg.distractors_per_scene[0], cfg.distractors_per_scene[1] + 1))
     chosen = targets + [int(d) for d in rng.choice(distractors, size=n_d, replace=False)]
-    push = rng.random() < 0.3  # pushed: start on the floor with a horizontal velocity
+    held = rng.random() < cfg.p_held
+    push = not held and rng.random() < 0.3  # pushed: start on the floor with a horizontal velocity
     bodies = []
     for i, p in enumerate(chosen):
         r = pool[p].diameter / 2
         xy = rng.uniform(-cfg.spread, cfg.spread, 2)
+        R = Rotation.random(rng=rng).as_matrix()
+        if held:  # in the air around the first target, each turning slowly on its own
+            z = rng.uniform(*cfg.held_height) if i == 0 else bodies[0].T_world[2, 3] + rng.uniform(-0.15, 0.15)
+            bodies.append(BodySpec(p, "held", make_T(R, [*xy, max(z, r)])))
+            continue
         z = r + (0.005 if push else rng.uniform(*cfg.drop_height)) + 0.6 * r * i * (not push)
         speed = rng.uniform(*cfg.throw_speed)
         heading = rng.uniform(0, 2 * np.pi)
         v = np.array([np.cos(heading) * speed, np.sin(heading) * speed, 0 if push else rng.uniform(-0.2, 0.5)])
-        bodies.append(BodySpec(p, "free", make_T(Rotation.random(rng=rng).as_matrix(), [*xy, z]), v,
-                               rng.normal(0, cfg.spin, 3)))
+        bodies.append(BodySpec(p, "free", make_T(R, [*xy, z]), v, rng.normal(0, cfg.spin, 3)))
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, targets)
     times = np.sort(rng.uniform(0.05, cfg.sim_seconds, n_frames))
+    spin = [rng.normal(0, 1.0, 3) for _ in bodies]  # held bodies: rad/s
     t_now = 0.0
     for t in times:
+        if held:
+            for b, spec in enumerate(bodies):
+                R_t = Rotation.from_rotvec(spin[b] * t).as_matrix() @ spec.T_world[:3, :3]
+                sim.set_target(b, make_T(R_t, spec.T_world[:3, 3]))
         if t > t_now:
             sim.step(t - t_now)
         t_now = t
@@ -198,7 +301,7 @@ def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         T_world_cam = sample_camera(rng, cfg, centre)
         K = sample_intrinsics(rng, cfg)
         lights, ambient = sample_lights(rng, cfg, np.linalg.inv(T_world_cam), centre)
-        yield frames.frame(T_world, T_world_cam, K, lights, ambient)
+        yield frames.frame(T_world, T_world_cam, K, lights, ambient, sample_background(rng, cfg, photos))
 
 
 def _segment_path(rng: np.random.Generator, cfg: SceneConfig, K: np.ndarray, depth: float,
@@ -267,16 +370,17 @@ def _segment_path(rng: np.random.Generator, cfg: SceneConfig, K: np.ndarray, dep
     return np.array(centres), np.array(rotvecs), np.array(boards)
 
 
-def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Generator,
-                   target: int) -> Iterator[SynthFrame]:
-    """Frames of a tracking sequence: the target (pool index) carried along a scripted path."""
+def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Generator, target: int,
+                   photos: list[np.ndarray]) -> Iterator[SynthFrame]:
+    """Frames of a tracking sequence: the target (pool index) carried along a scripted path in front of a
+    fixed camera (one background; seen from below the floor's level, no floor)."""
     K = sample_intrinsics(rng, cfg)
     depth = rng.uniform(*cfg.seq_depth)
     diameter = pool[target].diameter
     centres, rotvecs, boards = _segment_path(rng, cfg, K, depth, diameter)
     # world: floor at z = 0, the camera 0.4 m above it looking slightly down at the start point
     look = np.array([0.0, 0.0, 0.25])
-    el = np.radians(rng.uniform(10, 35))
+    el = np.radians(rng.uniform(*cfg.seq_elevation_deg))
     az = rng.uniform(0, 2 * np.pi)
     eye = look + depth * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     T_world_cam = look_at(eye, look)
@@ -294,6 +398,7 @@ def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, [target])
     lights, ambient = sample_lights(rng, cfg, np.linalg.inv(T_world_cam), look)
+    background = sample_background(rng, cfg, photos)
     R_board = T_world_cam[:3, :3]  # board faces the camera
     for i in range(len(centres)):
         R = Rotation.from_rotvec(rotvecs[i]).as_matrix() @ R
@@ -303,4 +408,4 @@ def sequence_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         else:
             sim.set_target(len(bodies) - 1, away)
         sim.step(1.0 / cfg.fps)
-        yield frames.frame(sim.poses(), T_world_cam, K, lights, ambient)
+        yield frames.frame(sim.poses(), T_world_cam, K, lights, ambient, background)
