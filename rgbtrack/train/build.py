@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from pathlib import Path
@@ -15,6 +16,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
 from rgbtrack.config import build, plain, value
+from rgbtrack.data.layouts import GEN_PATHS
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
 from rgbtrack.models.bundle import LEGACY_NET
@@ -90,6 +92,30 @@ def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int])
                      with_depth=task.inputs["depth_input"])
 
 
+def data_manifest(data: str | Path) -> dict | None:
+    """gen_data's manifest of a data folder (mode, seed, units, renderer, objects, scene: its seed pool), or
+    None for a folder gen_data did not make (an external BOP dataset)."""
+    path = Path(data) / GEN_PATHS["manifest"]
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: unreadable gen_data manifest ({e})") from None
+
+
+def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, train_scenes: list[int],
+               val_scenes: list[int], objects) -> dict:
+    """What a training run records in its bundle: the data (with gen_data's manifest, so evaluations can
+    tell whether their data shares the training data's seed pool: rgbtrack.eval.heldout), the cache, the
+    objects' sizes and the config."""
+    return {"data": str(data.resolve()), "data_manifest": data_manifest(data), "cache": cache_dir.name,
+            "cache_items": int(cache_items), "train_scenes": len(train_scenes), "val_scenes": len(val_scenes),
+            # Inference refuses meshes far from these sizes (wrong units or a bundle for other objects).
+            "objects": {objects[i].name: float(objects[i].diameter) for i in objects},
+            "config": OmegaConf.to_container(cfg, resolve=True)}
+
+
 def run(cfg: DictConfig) -> dict:
     """Build the cache, the validation frames and the trainer from a composed train config, and train."""
     hw = init_distributed(build(Hardware, cfg.trainer, where="trainer"))
@@ -127,11 +153,7 @@ def run(cfg: DictConfig) -> dict:
         val = (frames, make) if frames else None
         log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
-    prov = {"data": str(data.resolve()), "cache": cache_dir.name, "cache_items": int(len(cache["rgb_A"])),
-            "train_scenes": len(train_scenes), "val_scenes": len(val_scenes),
-            # Inference refuses meshes far from these sizes (wrong units or a bundle for other objects).
-            "objects": {objects[i].name: float(objects[i].diameter) for i in objects},
-            "config": OmegaConf.to_container(cfg, resolve=True)}
+    prov = provenance(cfg, data, cache_dir, len(cache["rgb_A"]), train_scenes, val_scenes, objects)
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
                       provenance=prov, progress=bool(cfg.progress))
     t1 = time.perf_counter()
