@@ -1,13 +1,20 @@
-"""The paper's ablations in one run: tables and plots in one report folder.
+"""The paper's ablations in one run, on the three sets of the held-out protocol: tables and plots in one
+report folder.
 
-    python scripts/ablation.py [bundle=FILE] [out=reports/ablation] [n=2] [seed=0]
+    python scripts/ablation.py [bundle=FILE] [out=reports/ablation] [n=2]
+        [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [scene=GROUP] [object_set=box]
+        [track config overrides]
 
 1. gen_data makes n tracking sequences of the shipped box (fast motion, a full occlusion, leaving the
-   frame), and a copy of each whose mesh is scaled by 3 (a CAD model of the wrong scale).
+   frame) for each set of rgbtrack.eval.heldout.EVAL_SETS: **same pool** (the bundle's training seed, to show
+   the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, pyrender with MSAA
+   and shadows), in OUT/data/KEY_seedS_RENDERER; and a copy of each sequence whose mesh is scaled by 3 (a CAD
+   model of the wrong scale).
 2. rgbtrack.track runs RGBTrack (RGB only), "+ depth", "last depth" and "no recovery" on the sequences,
    and on the scaled copies without and with scale recovery (first-frame depth, the paper's search).
 3. rgbtrack.eval writes metrics.json, the tracking / recovery / scale tables (Markdown, CSV) and the
-   error-over-frames plots into OUT/report.
+   error-over-frames plots of each set into OUT/report/KEY; OUT/report/table_heldout.md has ADD-S AUC per
+   method in three columns (same pool | new pool | other renderer).
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE, split_keys
 from rgbtrack.data.layouts import DEMO_PATHS, GEN_PATHS, TrackOutput
+from rgbtrack.errors import RgbtrackError, main_guard
+from rgbtrack.eval.heldout import EVAL_SETS, eval_table, make_eval_set, training_pool
 
 WRONG_SCALE = 3.0
 # method -> (track overrides, on the scaled copies?)
@@ -56,33 +65,45 @@ def scaled_copy(seq: Path, dst: Path, factor: float) -> None:
 
 
 def main(argv: list[str]) -> None:
-    args, rest = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "out": "reports/ablation", "n": "2", "seed": "0"})
+    args, rest = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "out": "reports/ablation", "n": "2",
+                                   "sets": ",".join(EVAL_SETS), "other_renderer": "", "scene": "",
+                                   "object_set": "box"})
+    keys = [k for k in args["sets"].split(",") if k]
+    if not set(keys) - {"same_pool"}:
+        raise RgbtrackError("sets: the same pool is shown only beside new_pool and/or other_renderer")
     out = Path(args["out"])
-    data = out / "data"
-    if not (data / GEN_PATHS["sequences"]).is_dir():
-        _run("rgbtrack.gen_data", f"n={args['n']}", "mode=sequence", "object_set=box", f"seed={args['seed']}",
-             f"out={data}", "progress=false")
-    seqs = sorted((data / GEN_PATHS["sequences"]).iterdir())
-    for seq in seqs:
-        scaled_copy(seq, out / "scaled" / seq.name, WRONG_SCALE)
-    for method, (overrides, scaled) in METHODS.items():
+    pool = training_pool(args["bundle"])
+    gen_args = [f"object_set={args['object_set']}", *([f"scene={args['scene']}"] if args["scene"] else [])]
+    made = [make_eval_set(k, pool, out / "data", mode="sequence", n=int(args["n"]), gen_args=gen_args,
+                          renderer=(args["other_renderer"] or None) if k == "other_renderer" else None) for k in keys]
+    for d in made:
+        seqs = sorted((d.path / GEN_PATHS["sequences"]).iterdir())[: int(args["n"])]
         for seq in seqs:
-            src = out / "scaled" / seq.name if scaled else seq
-            dst = out / "pred" / method / seq.name
-            # overwrite: a rerun of the script tracks into the same folders again
-            _run("rgbtrack.track", f"seq={src}", f"bundle={args['bundle']}", f"out={dst}", "units=m",
-                 "overwrite=true", "progress=false", *overrides, *rest)
-            # The ground truth the tracker does not know: the factor that undoes the copy's scaling.
-            track = TrackOutput(dst)
-            scale = track.read_scale()
-            if scale is not None:
-                track.write_scale(replace(scale, true_scale=1.0 / WRONG_SCALE if scaled else 1.0))
-    _run("rgbtrack.eval", f"pred={out / 'pred'}", f"gt={data}", f"out={out / 'report'}")
-    for table in ("table_tracking.md", "table_recovery.md", "table_scale.md"):
-        path = out / "report" / table
-        if path.is_file():
-            print(f"\n## {table}\n{path.read_text()}")
+            scaled_copy(seq, out / "scaled" / d.key / seq.name, WRONG_SCALE)
+        for method, (overrides, scaled) in METHODS.items():
+            for seq in seqs:
+                src = out / "scaled" / d.key / seq.name if scaled else seq
+                dst = out / "pred" / d.key / method / seq.name
+                # overwrite: a rerun of the script tracks into the same folders again
+                _run("rgbtrack.track", f"seq={src}", f"bundle={args['bundle']}", f"out={dst}", "units=m",
+                     "overwrite=true", "progress=false", *overrides, *rest)
+                # The ground truth the tracker does not know: the factor that undoes the copy's scaling.
+                track = TrackOutput(dst)
+                scale = track.read_scale()
+                if scale is not None:
+                    track.write_scale(replace(scale, true_scale=1.0 / WRONG_SCALE if scaled else 1.0))
+        _run("rgbtrack.eval", f"pred={out / 'pred' / d.key}", f"gt={d.path}", f"out={out / 'report' / d.key}")
+    for d in made:
+        for table in ("table_tracking.md", "table_recovery.md", "table_scale.md"):
+            path = out / "report" / d.key / table
+            if path.is_file():
+                print(f"\n## {d.header}: {table}\n{path.read_text()}")
+    combined = eval_table({d.key: out / "report" / d.key for d in made}, "adds_auc",
+                          {d.key: d.header for d in made}, "ADD-S AUC")
+    (out / "report" / "table_heldout.md").write_text(combined)
+    print(f"\n## ADD-S AUC per method (training pool: {pool.describe()})\n{combined}", end="")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    with main_guard("ablation"):
+        main(sys.argv[1:])

@@ -1,19 +1,23 @@
 """Tracking results on gen_data sequences of the box: ADD-S AUC and frames to recover after the occlusion,
-for RGBTrack mode, "last depth", "no recovery", "+ depth" and RGBTrack with untrained weights, in one run.
+for RGBTrack mode, "last depth", "no recovery", "+ depth" and RGBTrack with untrained weights, in one run, on the
+three sets of the held-out protocol (rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training
+seed, to show the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, rendered
+by pyrender with MSAA and shadows).
 
     python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [modes=rgbtrack,...] [out=FILE.json]
+        [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [scene=GROUP] [object_set=box]
         [track config overrides, e.g. track.recovery_iterations=1]
 
-data holds gen_data's sequence output (made with n sequences if missing: object_set=box, mode=sequence).
-Ground truth (annotated_poses/, and the BOP copy's visibility and masks) is read here for evaluation
-only; the tracker sees frames, K, mesh, bundle and the first-frame mask. "recover" counts the frames from
-the object's return after its full occlusion until ADD-S is back under 0.1 x diameter (None: never).
+data is the root of the sets' gen_data sequence folders (DATA/KEY_seedS_RENDERER, made with n sequences if
+missing, mode=sequence, the seeds from the bundle's training pool). Ground truth (annotated_poses/, and the BOP
+copy's visibility and masks) is read here for evaluation only; the tracker sees frames, K, mesh, bundle and the
+first-frame mask. "recover" counts the frames from the object's return after its full occlusion until ADD-S is
+back under 0.1 x diameter (None: never).
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -22,6 +26,8 @@ import numpy as np
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import GEN_PATHS, GEN_SPLIT, TrackOutput
+from rgbtrack.errors import RgbtrackError, main_guard
+from rgbtrack.eval.heldout import EVAL_SETS, make_eval_set, three_column_table, training_pool
 from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
@@ -45,24 +51,17 @@ def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj
     return out
 
 
-def main(argv):
-    # The script's keys; the rest are track config overrides (e.g. track.recovery_iterations=1).
-    args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
-                                        "modes": ",".join(RUNS), "out": ""})
-    data = Path(args["data"])
-    if not (data / GEN_PATHS["sequences"]).is_dir():
-        subprocess.run([sys.executable, "-m", "rgbtrack.gen_data", f"n={args['n']}", "mode=sequence",
-                        "object_set=box", f"out={data}", "progress=false"], check=True)
-    seq_dirs = sorted((data / GEN_PATHS["sequences"]).iterdir())[: int(args["n"])]
+def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list[str], est_cache: dict) -> dict:
+    """{mode: [per-sequence results]} of the first n sequences of one gen_data sequence folder."""
+    seq_dirs = sorted((data / GEN_PATHS["sequences"]).iterdir())[:n]
     ds = BopDataset(data, GEN_SPLIT["sequence"])
     gts = find_gt(data)
     results = {}
-    est_cache = {}
-    for name in args["modes"].split(","):
+    for name in modes:
         mode, untrained = RUNS[name]
         per_seq = []
         for sd in seq_dirs:
-            cfg = compose("track", [f"seq={sd}", f"bundle={args['bundle']}", f"out={data}/tracks/{name}/{sd.name}",
+            cfg = compose("track", [f"seq={sd}", f"bundle={bundle}", f"out={data}/tracks/{name}/{sd.name}",
                                     f"untrained={untrained}", "units=m", "progress=false", *overrides])
             inp = open_input(sd, units="m")
             if untrained not in est_cache:
@@ -80,10 +79,14 @@ def main(argv):
             r = evaluate(gts[sd.name], Path(cfg.out), masks, ds, int(sd.name), est.objects[0])
             r.update({"fps": summary["fps"], "register_s": summary["register_s"]})
             per_seq.append(r)
-            print(name, sd.name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}),
-                  flush=True)
+            print(data.name, name, sd.name,
+                  json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}), flush=True)
         results[name] = per_seq
-    print("\nmode          ADD-S AUC  recall  mean ADD-S mm  recover frames  mask IoU  fps   register s")
+    return results
+
+
+def print_modes(results: dict) -> None:
+    print("mode          ADD-S AUC  recall  mean ADD-S mm  recover frames  mask IoU  fps   register s")
     for name, rs in results.items():
         rec = [r["recover_frames"] for r in rs]
         iou = [r["mask_iou"] for r in rs if "mask_iou" in r]
@@ -91,9 +94,41 @@ def main(argv):
               f"{np.mean([r['mean_adds_mm'] for r in rs]):14.1f}  {str(rec):14s} "
               f"{(f'{np.mean(iou):.2f}' if iou else '-'):>8s} {np.mean([r['fps'] for r in rs]):5.1f} "
               f"{np.mean([r['register_s'] for r in rs]):6.2f}")
+
+
+def main(argv):
+    # The script's keys; the rest are track config overrides (e.g. track.recovery_iterations=1).
+    args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
+                                        "modes": ",".join(RUNS), "out": "", "sets": ",".join(EVAL_SETS),
+                                        "other_renderer": "", "scene": "", "object_set": "box"})
+    keys = [k for k in args["sets"].split(",") if k]
+    if not set(keys) - {"same_pool"}:
+        raise RgbtrackError("sets: the same pool is shown only beside new_pool and/or other_renderer")
+    modes = args["modes"].split(",")
+    bad = [m for m in modes if m not in RUNS]
+    if bad:
+        raise RgbtrackError(f"modes: unknown {bad} (use {', '.join(RUNS)})")
+    pool = training_pool(args["bundle"])
+    gen_args = [f"object_set={args['object_set']}", *([f"scene={args['scene']}"] if args["scene"] else [])]
+    made = [make_eval_set(k, pool, Path(args["data"]), mode="sequence", n=int(args["n"]), gen_args=gen_args,
+                          renderer=(args["other_renderer"] or None) if k == "other_renderer" else None) for k in keys]
+    est_cache = {}
+    results = {d.key: track_set(d.path, int(args["n"]), modes, args["bundle"], overrides, est_cache) for d in made}
+    for d in made:
+        print(f"\n{d.header}: {d.path}")
+        print_modes(results[d.key])
+    print(f"\nTraining pool: {pool.describe()} ({pool.source})")
+    headers = {d.key: d.header for d in made}
+    for metric, label in (("adds_auc", "ADD-S AUC"), ("recall", "recall")):
+        rows = {name: {k: float(np.mean([r[metric] for r in results[k][name]])) for k in results} for name in modes}
+        print(f"\n{three_column_table(rows, label, headers)}", end="")
     if args["out"]:
-        Path(args["out"]).write_text(json.dumps(results, indent=1))
+        doc = {"bundle": args["bundle"], "train_pool": pool.to_json(),
+               "sets": {d.key: {"header": d.header, **d.to_json(), "modes": results[d.key]} for d in made}}
+        Path(args["out"]).parent.mkdir(parents=True, exist_ok=True)
+        Path(args["out"]).write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    with main_guard("track_results"):
+        main(sys.argv[1:])

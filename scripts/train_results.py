@@ -1,4 +1,9 @@
-"""The training results on held-out scenes, trained weights against untrained ones on the same inputs.
+"""The training results on held-out data, trained weights against untrained ones on the same inputs, in three
+columns (rgbtrack.eval.heldout): **same pool** (the training folder's held-out scenes: the training seed, to
+show the gap), **new pool** (a gen_data folder of another seed, same renderer) and **other renderer** (another
+seed rendered by pyrender with MSAA and shadows). The two held-out folders look like the training data (its
+manifest's objects, units and scene settings; n_heldout images, evaluated whole) and are made once under
+heldout= (default DATA_heldout/), reused after.
 
 Refiner: mean ADD-S (and rotation / translation errors) of perturbed ground-truth poses (the training
 perturbation's full range, fixed seed) after 0..k refine iterations.
@@ -10,7 +15,8 @@ scored; the top pick is right when within 15 deg of ground truth (symmetry-aware
 refined hypothesis, what a perfect scorer would pick.
 
     python scripts/train_results.py bundle=runs/box.pt data=data/box [n_refine=100] [n_score=40]
-        [iterations=3] [register_iterations=2] [out=FILE.json]
+        [iterations=3] [register_iterations=2] [n_heldout=200] [heldout=DIR]
+        [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [out=FILE.json]
 """
 
 from __future__ import annotations
@@ -26,19 +32,29 @@ from omegaconf import OmegaConf
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
+from rgbtrack.errors import RgbtrackError, main_guard
+from rgbtrack.eval.heldout import (
+    EVAL_SETS,
+    check_held_out,
+    gen_args_like,
+    make_eval_set,
+    three_column_table,
+    training_pool,
+)
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
-from rgbtrack.train.build import task_from_config
+from rgbtrack.train.build import data_manifest, task_from_config
 from rgbtrack.train.samples import list_instances, split_scenes
 from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, pose_errors
 
 
 def _args(argv: list[str]) -> dict:
-    args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2", "out": ""}
+    args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2", "out": "",
+            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": ""}
     for a in argv:
         k, _, v = a.partition("=")
         args[k] = v
@@ -99,30 +115,26 @@ def by_distance(poses: np.ndarray, errs: np.ndarray, frames, n_bins: int = 4) ->
     return rows
 
 
-def main(argv: list[str]) -> None:
-    args = _args(argv)
-    entries = load_bundle(args["bundle"], require=("refiner", "scorer"))
-    data = Path(args["data"])
+def evaluate_set(data: Path, scenes: list[int] | None, nets: dict, entries: dict, tasks: tuple, renderer,
+                 args: dict) -> dict:
+    """The refiner and scorer results on the instances of ``data``'s ``scenes`` (None: all)."""
     cfg = entries["refiner"].provenance["config"]
-    ds = BopDataset(data)
-    _, val_scenes = split_scenes(ds.scene_ids(), cfg["cache"]["val_fraction"])
-    objects = load_dataset_objects(data)
-    inst = list_instances(ds, val_scenes, cfg["obj_ids"], cfg["cache"]["min_visib"])
-    renderer = renderer_from_config(cfg)
-    renderer.set_meshes(objects.meshes)
+    ref_task, sco_task = tasks
     er, es = entries["refiner"], entries["scorer"]
-    nets = {"refiner": {"trained": er.build(), "untrained": _untrained(er)},
-            "scorer": {"trained": es.build(), "untrained": _untrained(es)}}
     seed = int(cfg["seed"])
+    ds = BopDataset(data)
+    scenes = ds.scene_ids() if scenes is None else scenes
+    objects = load_dataset_objects(data)
+    renderer.set_meshes(objects.meshes)
+    inst = list_instances(ds, scenes, cfg["obj_ids"], cfg["cache"]["min_visib"])
     # The training validations, on more held-out instances: refine perturbed poses 1..k times; pick the
     # positive out of groups of hypotheses drawn as in training.
-    ref_task, _, _ = task_from_config(OmegaConf.create(cfg))
-    ref_task.val_iterations = int(args["iterations"])
-    sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
     frames = load_val_frames(ds, inst, objects, int(args["n_refine"]))
+    if not frames:
+        raise RgbtrackError(f"{data}: no instance of the trained objects visible enough (min_visib) in its scenes")
     poses = {k: ref_task.refine_poses(m, frames, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
     errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
-    result = {"bundle": args["bundle"], "val_scenes": len(val_scenes), "cases": len(frames),
+    result = {"data": str(data), "scenes": len(scenes), "cases": len(frames),
               "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
               "refiner_by_distance": by_distance(poses["trained"], errs["trained"], frames),
               "scorer_groups": {k: sco_task.validate(m, frames, renderer, seed, "cpu")
@@ -133,24 +145,91 @@ def main(argv: list[str]) -> None:
         refiner = PoseRefiner(nets["refiner"]["trained"], renderer, er.inputs)
         scorers = {k: PoseScorer(m, renderer, es.inputs) for k, m in nets["scorer"].items()}
         result["scorer_grid"] = scorer_table(refiner, scorers, frames, int(args["register_iterations"]))
+    return result
+
+
+# table rows: (label, the result's keys, the variants shown)
+TABLE_ROWS = (("refiner ADD-S after {it} iterations / start", ("refiner", "adds_ratio"), ("trained", "untrained")),
+              ("scorer: positive on top of a group", ("scorer_groups", "top1_within_deg"), ("trained", "untrained")),
+              ("refined grid: top pick within 15 deg", ("scorer_grid", "within_15deg"),
+               ("trained", "untrained", "oracle")))
+
+
+def table(sets: dict, headers: dict, iterations: str) -> str:
+    """The three-column table of the headline numbers, trained beside untrained."""
+    rows: dict[str, dict[str, float]] = {}
+    for label, (part, metric), variants in TABLE_ROWS:
+        for w in variants:
+            for key, r in sets.items():
+                if part in r:
+                    rows.setdefault(f"{label.format(it=iterations)}, {w}", {})[key] = r[part][w][metric]
+    return three_column_table(rows, "train_results", headers)
+
+
+def main(argv: list[str]) -> None:
+    args = _args(argv)
+    entries = load_bundle(args["bundle"], require=("refiner", "scorer"))
+    data = Path(args["data"])
+    cfg = entries["refiner"].provenance["config"]
+    pool = training_pool(entries)
+    manifest = data_manifest(data)
+    keys = [k for k in args["sets"].split(",") if k]
+    unknown = [k for k in keys if k not in EVAL_SETS]
+    if unknown:
+        raise RgbtrackError(f"sets: unknown {unknown} (use {', '.join(EVAL_SETS)})")
+    if not set(keys) - {"same_pool"}:
+        raise RgbtrackError("sets: the same pool is shown only beside new_pool and/or other_renderer")
+    # same pool: the training folder's own held-out scenes (the split training used)
+    folders: dict[str, tuple[Path, list[int] | None, str]] = {}
+    if "same_pool" in keys:
+        rel = check_held_out(pool, data, "same_pool")
+        _, val_scenes = split_scenes(BopDataset(data).scene_ids(), cfg["cache"]["val_fraction"])
+        seed = manifest["seed"] if manifest else "?"
+        folders["same_pool"] = (data, val_scenes, f"same pool (held-out scenes of {data.name}, seed {seed}"
+                                                  + ("" if rel == "same pool" else f"; relation {rel}") + ")")
+    others = [k for k in keys if k != "same_pool"]
+    if others and manifest is None:
+        raise RgbtrackError(f"{data}: no gen_data manifest, so no look-alike held-out folders can be made "
+                            f"(give sets=same_pool, or a gen_data training folder)")
+    root = Path(args["heldout"]) if args["heldout"] else data.with_name(f"{data.name}_heldout")
+    for k in others:
+        d = make_eval_set(k, pool, root, mode="train", n=int(args["n_heldout"]), gen_args=gen_args_like(manifest),
+                          renderer=(args["other_renderer"] or None) if k == "other_renderer" else None)
+        folders[k] = (d.path, None, d.header)
+    renderer = renderer_from_config(cfg)
+    er, es = entries["refiner"], entries["scorer"]
+    nets = {"refiner": {"trained": er.build(), "untrained": _untrained(er)},
+            "scorer": {"trained": es.build(), "untrained": _untrained(es)}}
+    ref_task, _, _ = task_from_config(OmegaConf.create(cfg))
+    ref_task.val_iterations = int(args["iterations"])
+    sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
+    sets = {k: evaluate_set(path, scenes, nets, entries, (ref_task, sco_task), renderer, args)
+            for k, (path, scenes, _) in folders.items()}
+    headers = {k: h for k, (_, _, h) in folders.items()}
+    result = {"bundle": args["bundle"], "train_pool": pool.to_json(), "headers": headers, "sets": sets,
+              "table": table(sets, headers, args["iterations"])}
     print(json.dumps(result, indent=1))
-    r, g = result["refiner"], result["scorer_groups"]
-    print(f"refiner ADD-S after {args['iterations']} iterations: {r['trained']['adds_ratio']:.1%} of the start "
-          f"(untrained {r['untrained']['adds_ratio']:.1%}); scorer picks the positive of a group: "
-          f"{g['trained']['top1_within_deg']:.0%} (untrained {g['untrained']['top1_within_deg']:.0%})")
-    for b in result["refiner_by_distance"]:
-        print(f"  true depth {b['z_m'][0]:.2f}-{b['z_m'][1]:.2f} m ({b['cases']} cases): "
-              f"ADD-S {b['adds_mm_start']:.1f} -> {b['adds_mm_end']:.1f} mm ({b['adds_ratio']:.1%}), "
-              f"depth error {b['abs_dz_mm']:.1f} mm "
-              f"({b['abs_dz_percent_of_z']:.1f} % of the distance, mean signed {b['signed_dz_mm']:+.1f} mm)")
-    if frames:
-        s = result["scorer_grid"]
-        print(f"scorer top pick among the refined grid within 15 deg: {s['trained']['within_15deg']:.0%} "
-              f"(untrained {s['untrained']['within_15deg']:.0%}, best available {s['oracle']['within_15deg']:.0%})")
+    for k, r in sets.items():
+        ref, g = r["refiner"], r["scorer_groups"]
+        print(f"\n{headers[k]}: {r['cases']} cases from {r['scenes']} scenes of {r['data']}")
+        print(f"refiner ADD-S after {args['iterations']} iterations: {ref['trained']['adds_ratio']:.1%} of the start "
+              f"(untrained {ref['untrained']['adds_ratio']:.1%}); scorer picks the positive of a group: "
+              f"{g['trained']['top1_within_deg']:.0%} (untrained {g['untrained']['top1_within_deg']:.0%})")
+        for b in r["refiner_by_distance"]:
+            print(f"  true depth {b['z_m'][0]:.2f}-{b['z_m'][1]:.2f} m ({b['cases']} cases): "
+                  f"ADD-S {b['adds_mm_start']:.1f} -> {b['adds_mm_end']:.1f} mm ({b['adds_ratio']:.1%}), "
+                  f"depth error {b['abs_dz_mm']:.1f} mm "
+                  f"({b['abs_dz_percent_of_z']:.1f} % of the distance, mean signed {b['signed_dz_mm']:+.1f} mm)")
+        if "scorer_grid" in r:
+            s = r["scorer_grid"]
+            print(f"scorer top pick among the refined grid within 15 deg: {s['trained']['within_15deg']:.0%} "
+                  f"(untrained {s['untrained']['within_15deg']:.0%}, best available {s['oracle']['within_15deg']:.0%})")
+    print(f"\nTraining pool: {pool.describe()} ({pool.source})\n\n{result['table']}", end="")
     if args["out"]:
         Path(args["out"]).parent.mkdir(parents=True, exist_ok=True)
         Path(args["out"]).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    with main_guard("train_results"):
+        main(sys.argv[1:])
