@@ -48,7 +48,7 @@ def main() -> None:
         renderer.render(f.state, mask_ids=f.target_ids, amodal=True)
     t0 = time.perf_counter()
     for look, fs in scenes:
-        gen.apply_look(renderer, look)
+        gen.apply_look(renderer, look, fs)
         for f in fs:
             renderer.render(f.state, mask_ids=f.target_ids, amodal=True)
     t_raw = time.perf_counter() - t0

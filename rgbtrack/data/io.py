@@ -124,7 +124,8 @@ def encode_image(suffix: str, array: np.ndarray, jpeg_quality: int = 95) -> byte
     Args:
         suffix: one of IMAGE_SUFFIXES.
         array: (H, W, 3) uint8 RGB, (H, W, 4) uint8 RGBA, (H, W) uint8 grey, (H, W) uint16 (PNG only,
-            e.g. depth) or (H, W) bool mask (written as 0/255 uint8).
+            e.g. depth) or (H, W) bool mask (PNG: a 1-bit PNG, read back as 0/255 uint8 by OpenCV and
+            Pillow's "L"; other formats: 0/255 uint8).
         jpeg_quality: 0..100, JPEG only.
     Returns:
         The encoded file content.
@@ -133,7 +134,8 @@ def encode_image(suffix: str, array: np.ndarray, jpeg_quality: int = 95) -> byte
     if suffix not in IMAGE_SUFFIXES:
         raise ValueError(f"unsupported image suffix {suffix!r}, expected one of {IMAGE_SUFFIXES}")
     a = np.asarray(array)
-    if a.dtype == bool:
+    mask = a.dtype == bool
+    if mask:
         a = a.astype(np.uint8) * 255
     if a.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image dtype must be uint8, uint16 or bool, got {a.dtype}")
@@ -145,8 +147,12 @@ def encode_image(suffix: str, array: np.ndarray, jpeg_quality: int = 95) -> byte
         a = cv2.cvtColor(a, cv2.COLOR_RGBA2BGRA)
     elif a.ndim != 2:
         raise ValueError(f"image shape must be (H, W), (H, W, 3) or (H, W, 4), got {a.shape}")
-    # PNG level 1: masks and depth compress nearly as well as at the default level, several times faster
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if suffix != ".png" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    # PNG level 1: masks and depth compress nearly as well as at the default level, several times faster;
+    # 1-bit masks encode ~5x faster again than 8-bit ones
+    if suffix != ".png":
+        params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+    else:
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 1] + ([cv2.IMWRITE_PNG_BILEVEL, 1] if mask else [])
     ok, buf = cv2.imencode(suffix, np.ascontiguousarray(a), params)
     if not ok:
         raise ValueError(f"cv2.imencode failed for a {a.dtype} {a.shape} image as {suffix}")

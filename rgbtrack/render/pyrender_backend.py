@@ -148,6 +148,9 @@ class PyrenderRenderer(Renderer):
             raise ValueError(f"set_texture: mesh {mesh_id} has no texture")
         self._r._platform.make_current()
         for tex in textures:
-            tex._remove_from_context()  # re-uploaded from the new source at the next draw's context update
+            uploaded = tex._in_context()  # else pyrender uploads it at its first draw
+            if uploaded:
+                tex._remove_from_context()
             tex.source = np.ascontiguousarray(image[..., :3])
-            tex._add_to_context()
+            if uploaded:
+                tex._add_to_context()

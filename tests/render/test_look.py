@@ -18,7 +18,8 @@ def _scene():
     box = trimesh.creation.box((0.1, 0.1, 0.1))
     box = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3))
     box.visual = trimesh.visual.TextureVisuals(
-        uv=(box.vertices[:, :2] + 0.05) / 0.1, material=trimesh.visual.material.SimpleMaterial(image=Image.fromarray(img)))
+        uv=(box.vertices[:, :2] + 0.05) / 0.1,
+        material=trimesh.visual.material.SimpleMaterial(image=Image.fromarray(img)))
     wall = trimesh.Trimesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False)
     T_box = make_T(Rotation.from_euler("xyz", [30, 40, 0], degrees=True).as_matrix(), [0, 0, 0.6])
     T_wall = make_T(Rotation.from_euler("x", 180, degrees=True).as_matrix(), [0, 0, 0.75])
@@ -38,6 +39,7 @@ def test_texture_swap_shadows_and_materials(backend):
     img, meshes, poses = _scene()
     r = make_renderer(backend, shadows=True)
     r.set_meshes(meshes)
+    r.set_texture(0, img)  # before the first draw too (pyrender uploads textures at its first draw)
     base = r.render(_state(poses)).rgb[0].astype(int)
     r.set_texture(0, img)  # the same image again: the same frame
     assert np.abs(r.render(_state(poses)).rgb[0] - base).max() == 0

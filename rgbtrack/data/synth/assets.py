@@ -7,6 +7,7 @@ meshes look like is redrawn per scene (``scenes.sample_look``, uploaded with ``R
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +38,7 @@ class PoolMesh:
     hull: np.ndarray
     texture_size: int = 0
 
-    @property
+    @functools.cached_property
     def diameter(self) -> float:
         return mesh_diameter(self.hull)
 

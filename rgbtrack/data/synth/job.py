@@ -180,17 +180,19 @@ def scene_content(job: GenJob, pool: list[PoolMesh], photos: list[np.ndarray], n
     return rng, look, frames
 
 
-def apply_look(renderer, look: SceneLook) -> None:
-    for mesh_id, image in look.textures.items():
-        renderer.set_texture(mesh_id, image)
+def apply_look(renderer, look: SceneLook, frames: list[SynthFrame]) -> None:
+    """Upload the scene's textures of the meshes its frames show."""
+    shown = np.any([f.state.visible for f in frames], axis=0)
+    for mesh_id, texture in look.textures.items():
+        if shown[mesh_id]:
+            renderer.set_texture(mesh_id, texture())
 
 
 def render_frame(renderer, frame: SynthFrame):
     """Render one frame: (rgb with the background composited, depth, amodal masks, visible masks)."""
     out = renderer.render(frame.state, mask_ids=frame.target_ids, amodal=True)
     rgb, depth = out.rgb[0], out.depth[0]
-    empty = depth == 0
-    rgb[empty] = frame.background[empty]
+    np.copyto(rgb, frame.background, where=(depth == 0)[..., None])
     # like a depth sensor's range: far floor beyond what the BOP depth PNG holds becomes "no depth"
     depth[depth > MAX_DEPTH_M] = 0.0
     visib = np.stack([out.instance[0] == j + 1 for j in range(len(frame.target_ids))])
@@ -216,7 +218,7 @@ def make_scene(task: tuple[int, int]) -> dict:
     renderer = _W["renderer"]
     cfg = job.scene
     rng, look, frames = scene_content(job, pool, _W["photos"], len(_W["objects"]), scene_id, n_frames)
-    apply_look(renderer, look)
+    apply_look(renderer, look, frames)
     final = scene_dir(job.out, GEN_SPLIT[job.mode], scene_id)
     stats = {"scene_id": scene_id, "frames": 0, "visib": [], "centre_px": [], "rot_deg": [], "outside": []}
     sensor = None

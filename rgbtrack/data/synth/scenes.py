@@ -14,7 +14,8 @@ scene, per frame for backgrounds of training scenes, from procedural patterns an
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import functools
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,10 +112,11 @@ def scene_rng(seed: int, scene_id: int, mode: str) -> np.random.Generator:
 
 @dataclass
 class SceneLook:
-    """What one scene looks like beyond poses: new texture images of pool meshes (pool index -> (H, W, 3)
-    uint8), uploaded to the renderer before the scene's frames are drawn."""
+    """What one scene looks like beyond poses: a new texture for pool meshes, pool index -> a function
+    returning the (S, S, 3) uint8 image (made only for the meshes the scene shows; each from its own seed,
+    so what is made does not change the scene's other draws)."""
 
-    textures: dict[int, np.ndarray]
+    textures: dict[int, Callable[[], np.ndarray]]
 
 
 def sample_texture(rng: np.random.Generator, photos: list[np.ndarray], p_photo: float, size: int) -> np.ndarray:
@@ -122,6 +124,10 @@ def sample_texture(rng: np.random.Generator, photos: list[np.ndarray], p_photo: 
     if photos and rng.random() < p_photo:
         return photo_crop(rng, photos, size, size)
     return procedural_texture(rng, size)
+
+
+def _seeded_texture(seed: int, photos: list[np.ndarray], p_photo: float, size: int) -> np.ndarray:
+    return sample_texture(np.random.default_rng(seed), photos, p_photo, size)
 
 
 def sample_background(rng: np.random.Generator, cfg: SceneConfig, photos: list[np.ndarray]) -> np.ndarray:
@@ -137,7 +143,8 @@ def sample_look(rng: np.random.Generator, pool: list[PoolMesh], cfg: SceneConfig
     textures = {}
     for i, p in enumerate(pool):
         if p.textured and p.kind != "target":
-            textures[i] = sample_texture(rng, photos, cfg.p_photo, p.texture_size)
+            seed = int(rng.integers(2**63))
+            textures[i] = functools.partial(_seeded_texture, seed, photos, cfg.p_photo, p.texture_size)
     return SceneLook(textures)
 
 

@@ -31,23 +31,27 @@ def procedural_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
         w = cv2.resize(coarse, (size, size), interpolation=cv2.INTER_CUBIC).clip(0, 1)
     else:  # gradient
         w = (xx * rng.uniform(-1, 1) + yy * rng.uniform(-1, 1)) % 1.0
-    img = a * (1 - w[..., None]) + b * w[..., None]
-    img += rng.normal(0, rng.uniform(0, 12), img.shape)  # grain
+    img = a + (b - a) * w[..., None]
+    img += rng.standard_normal((size, size, 1), dtype=np.float32) * np.float32(rng.uniform(0, 12))  # grain
     return img.clip(0, 255).astype(np.uint8)
 
 
 def procedural_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """(height, width, 3) uint8 cluttered background: a texture plus random shapes."""
-    img = cv2.resize(procedural_texture(rng, 256), (width, height), interpolation=cv2.INTER_LINEAR)
+    """(height, width, 3) uint8 cluttered background: a texture plus random shapes, slightly blurred.
+
+    Drawn at half size and upscaled (the blur hides the difference; a quarter of the pixels to draw)."""
+    w, h = max(1, width // 2), max(1, height // 2)
+    img = cv2.resize(procedural_texture(rng, 256), (w, h), interpolation=cv2.INTER_LINEAR)
     for _ in range(rng.integers(3, 15)):
         color = tuple(int(c) for c in _random_color(rng))
-        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
         if rng.random() < 0.5:
-            cv2.circle(img, centre, int(rng.integers(5, max(6, width // 6))), color, -1)
+            cv2.circle(img, centre, int(rng.integers(3, max(4, w // 6))), color, -1)
         else:
-            w, h = rng.integers(5, max(6, width // 4), 2)
-            cv2.rectangle(img, centre, (centre[0] + int(w), centre[1] + int(h)), color, -1)
-    return cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 2.0))
+            rw, rh = rng.integers(3, max(4, w // 4), 2)
+            cv2.rectangle(img, centre, (centre[0] + int(rw), centre[1] + int(rh)), color, -1)
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.25, 1.0))
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
 def list_images(folder: str | Path) -> list[Path]:

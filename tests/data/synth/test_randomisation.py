@@ -32,7 +32,7 @@ def _images(job, scenes: int) -> tuple[set[str], int]:
     digests, count = set(), 0
     for scene_id in range(scenes):
         _, look, frames = gen.scene_content(job, pool, photos, len(objects), scene_id, 5)
-        images = [*look.textures.values(), *(f.background for f in frames)]
+        images = [*(t() for t in look.textures.values()), *(f.background for f in frames)]
         count += len(images)
         digests |= {hashlib.sha1(np.ascontiguousarray(im).tobytes()).hexdigest() for im in images}
     return digests, count
@@ -80,7 +80,9 @@ def test_richer_scenes_keep_bop_invariants(tmp_path, held):
             for gt, m, mv, info in zip(f.gts, f.masks, f.masks_visib, f.infos, strict=True):
                 assert info.px_count_all == m.sum() and info.px_count_visib == mv.sum()
                 assert not (mv & ~m).any()
-                assert info.bbox_visib == calc_2d_bbox(mv) and info.bbox_obj == calc_2d_bbox(m)
+                assert info.bbox_visib == calc_2d_bbox(mv)
+                if info.px_count_visib:  # bbox_obj is [-1] * 4 for an object hidden entirely
+                    assert info.bbox_obj == calc_2d_bbox(m)
                 if info.px_count_all < 30:
                     continue
                 mesh = objects[gt.obj_id].mesh
