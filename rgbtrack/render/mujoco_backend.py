@@ -88,7 +88,7 @@ def _mesh_assets(i: int, mesh: trimesh.Trimesh) -> tuple[dict[str, bytes], str, 
     material = f'<material name="mat{i}" specular="{DEFAULT_SPECULAR}" shininess="{DEFAULT_SHININESS}"'
     if image is not None:
         buf = io.BytesIO()
-        image.convert("RGB").save(buf, format="PNG")
+        image.convert("RGB").save(buf, format="PNG", compress_level=1)  # decoded once at load: fast beats small
         assets[f"t{i}.png"] = buf.getvalue()
         asset_xml += f'<texture name="t{i}" type="2d" file="t{i}.png"/>{material} texture="t{i}"/>'
         geom_xml = f'<geom type="mesh" mesh="m{i}" material="mat{i}" contype="0" conaffinity="0"/>'

@@ -82,14 +82,16 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
     bundle = tmp_path / "both.pt"
     run_cli("export", f"refiner={tiny_runs['refiner'][0]}", f"scorer={tiny_runs['scorer'][0]}", f"out={bundle}")
     proc = subprocess.run([sys.executable, "scripts/train_results.py", f"bundle={bundle}", f"data={tiny_data}",
-                           "n_refine=8", "n_score=0", f"out={tmp_path / 'res.json'}"], capture_output=True,
-                          text=True, timeout=300, cwd=REPO)
+                           "n_refine=8", "n_score=0", "sets=same_pool,new_pool", "n_heldout=10",
+                           f"heldout={tmp_path / 'heldout'}", f"out={tmp_path / 'res.json'}"],
+                          capture_output=True, text=True, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads((tmp_path / "res.json").read_text())
-    ref = res["refiner"]
-    assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], ref
-    bins = res["refiner_by_distance"]
-    assert sum(b["cases"] for b in bins) == res["cases"] > 0  # each case in one bin
+    for key in ("same_pool", "new_pool"):  # the training seed's held-out scenes, and another seed's
+        ref = res["sets"][key]["refiner"]
+        assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], (key, ref)
+    bins = res["sets"]["same_pool"]["refiner_by_distance"]
+    assert sum(b["cases"] for b in bins) == res["sets"]["same_pool"]["cases"] > 0  # each case in one bin
 
 
 def _trainer(tiny_data, run_dir, steps, with_depth=False, **loop):

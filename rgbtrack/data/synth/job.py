@@ -45,6 +45,8 @@ from rgbtrack.geometry.se3 import rotation_angle
 MODES = tuple(GEN_SPLIT)
 DEPTH_SCALE = 0.1  # BOP PBR's: depth PNG value * 0.1 = mm
 MAX_DEPTH_M = 65535 * DEPTH_SCALE / MM_PER_M
+# Bumped when the same settings would make other images: a folder made by another version is not resumed.
+GENERATOR_VERSION = 2
 
 
 class GenDataError(RgbtrackError):
@@ -98,7 +100,8 @@ class GenJob:
     def fingerprint(self) -> dict:
         """The settings that decide what each scene contains (not workers/shards/progress)."""
         return {
-            "mode": self.mode, "seed": self.seed, "units": self.units, "renderer": self.renderer,
+            "generator": GENERATOR_VERSION, "mode": self.mode, "seed": self.seed, "units": self.units,
+            "renderer": self.renderer, "renderer_args": json.loads(json.dumps(self.renderer_args)),
             "objects": [str(Path(p).resolve()) for p in self.objects], "rgb_ext": self.rgb_ext,
             "backgrounds": None if self.backgrounds is None else str(Path(self.backgrounds).resolve()),
             "scene": json.loads(json.dumps(asdict(self.scene))),

@@ -126,6 +126,21 @@ def sample_texture(rng: np.random.Generator, photos: list[np.ndarray], p_photo: 
     return procedural_texture(rng, size)
 
 
+BACKGROUNDS_PER_SCENE = 4
+
+
+def frame_background(rng: np.random.Generator, stock: list[np.ndarray]) -> np.ndarray:
+    """One of a scene's backgrounds, mirrored and shifted at random: a new backdrop every frame for the
+    cost of a copy (drawing a background is ~10x dearer)."""
+    img = stock[rng.integers(len(stock))]
+    if rng.random() < 0.5:
+        img = img[:, ::-1]
+    if rng.random() < 0.5:
+        img = img[::-1]
+    h, w = img.shape[:2]
+    return np.roll(img, (int(rng.integers(h)), int(rng.integers(w))), axis=(0, 1))
+
+
 def _seeded_texture(seed: int, photos: list[np.ndarray], p_photo: float, size: int) -> np.ndarray:
     return sample_texture(np.random.default_rng(seed), photos, p_photo, size)
 
@@ -292,6 +307,7 @@ def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         bodies.append(BodySpec(p, "free", make_T(R, [*xy, z]), v, rng.normal(0, cfg.spin, 3)))
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, targets)
+    stock = [sample_background(rng, cfg, photos) for _ in range(min(n_frames, BACKGROUNDS_PER_SCENE))]
     times = np.sort(rng.uniform(0.05, cfg.sim_seconds, n_frames))
     spin = [rng.normal(0, 1.0, 3) for _ in bodies]  # held bodies: rad/s
     t_now = 0.0
@@ -308,7 +324,7 @@ def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         T_world_cam = sample_camera(rng, cfg, centre)
         K = sample_intrinsics(rng, cfg)
         lights, ambient = sample_lights(rng, cfg, np.linalg.inv(T_world_cam), centre)
-        yield frames.frame(T_world, T_world_cam, K, lights, ambient, sample_background(rng, cfg, photos))
+        yield frames.frame(T_world, T_world_cam, K, lights, ambient, frame_background(rng, stock))
 
 
 def _segment_path(rng: np.random.Generator, cfg: SceneConfig, K: np.ndarray, depth: float,
