@@ -31,6 +31,7 @@ import torch
 from omegaconf import OmegaConf
 
 from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import RgbtrackError, main_guard
 from rgbtrack.eval.heldout import (
@@ -47,7 +48,7 @@ from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
-from rgbtrack.train.build import data_manifest, task_from_config
+from rgbtrack.train.build import task_from_config
 from rgbtrack.train.samples import list_instances, split_scenes
 from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, pose_errors
 
@@ -172,7 +173,7 @@ def main(argv: list[str]) -> None:
     data = Path(args["data"])
     cfg = entries["refiner"].provenance["config"]
     pool = training_pool(entries)
-    manifest = data_manifest(data)
+    manifest = read_gen_manifest(data)
     keys = [k for k in args["sets"].split(",") if k]
     unknown = [k for k in keys if k not in EVAL_SETS]
     if unknown:

@@ -96,6 +96,18 @@ class LayoutError(RgbtrackError):
     """A file of one of these layouts is missing or malformed; the message names it."""
 
 
+def read_gen_manifest(folder: str | os.PathLike) -> dict | None:
+    """gen_data's manifest of a folder (generator, mode, seed, units, renderer, objects, scene: what made it
+    and its seed pool), or None for a folder gen_data did not make (an external BOP dataset)."""
+    path = Path(folder) / GEN_PATHS["manifest"]
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise LayoutError(f"{path}: unreadable gen_data manifest ({e})") from None
+
+
 def frame_stem(i: int) -> str:
     """The file stem of frame ``i`` of sequences rgbtrack writes (``000042``)."""
     return f"{i:06d}"

@@ -14,7 +14,6 @@ it renders the dataset's PLY or the original textured mesh gen_data made it from
 
 from __future__ import annotations
 
-import json
 import logging
 import warnings
 from collections.abc import Iterator, Mapping
@@ -26,7 +25,7 @@ import trimesh
 from scipy.spatial.distance import pdist
 
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.se3 import inv_T, make_T
 from rgbtrack.geometry.symmetry import symmetry_transforms
@@ -316,10 +315,9 @@ def load_dataset_objects(data_dir: str | Path, split: str | None = None) -> Obje
     data_dir = Path(data_dir)
     ds = BopDataset(data_dir) if split is None else BopDataset(data_dir, split)
     infos = ds.models_info()
-    manifest = data_dir / GEN_PATHS["manifest"]
+    fp = read_gen_manifest(data_dir)
     originals = {}
-    if manifest.is_file():
-        fp = json.loads(manifest.read_text())
+    if fp is not None:
         originals = {i + 1: Path(p) for i, p in enumerate(fp.get("objects", []))}
         units = fp.get("units", "auto")
     objects = {}

@@ -34,10 +34,9 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from rgbtrack.config import CONF_DIR
-from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.data.layouts import GEN_PATHS, read_gen_manifest
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import ModelEntry, load_bundle
-from rgbtrack.train.build import data_manifest
 
 log = logging.getLogger("rgbtrack.eval.heldout")
 
@@ -109,7 +108,7 @@ def _manifest_pool(m: dict, source: str, data=None, crop: frozenset[str] = froze
 
 def data_pool(data_dir: str | Path) -> Pool | None:
     """The seed pool of a gen_data folder (seed, renderer backend, mode from its manifest); None without one."""
-    m = data_manifest(data_dir)
+    m = read_gen_manifest(data_dir)
     if m is None:
         return None
     return _manifest_pool(m, str(Path(data_dir) / GEN_PATHS["manifest"]), data_dir)
@@ -142,7 +141,7 @@ def entry_pool(entry: ModelEntry) -> Pool:
             return Pool(crop_renderers=crop, data=_resolved(data), source=f"{where} data has no gen_data manifest")
         return _manifest_pool(prov["data_manifest"], f"{where} recorded data_manifest", data, crop)
     for d in dict.fromkeys(p for p in (prov.get("data"), cfg.get("data")) if p):
-        m = data_manifest(d) if Path(d).is_dir() else None
+        m = read_gen_manifest(d) if Path(d).is_dir() else None
         if m is not None:
             return _manifest_pool(m, f"{d}/{GEN_PATHS['manifest']} ({where} recorded data folder)", d, crop)
     if cfg.get("seed") is not None:

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -16,7 +15,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
 from rgbtrack.config import build, plain, value
-from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
 from rgbtrack.models.bundle import LEGACY_NET
@@ -92,24 +91,12 @@ def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int])
                      with_depth=task.inputs["depth_input"])
 
 
-def data_manifest(data: str | Path) -> dict | None:
-    """gen_data's manifest of a data folder (mode, seed, units, renderer, objects, scene: its seed pool), or
-    None for a folder gen_data did not make (an external BOP dataset)."""
-    path = Path(data) / GEN_PATHS["manifest"]
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{path}: unreadable gen_data manifest ({e})") from None
-
-
 def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, train_scenes: list[int],
                val_scenes: list[int], objects) -> dict:
     """What a training run records in its bundle: the data (with gen_data's manifest, so evaluations can
     tell whether their data shares the training data's seed pool: rgbtrack.eval.heldout), the cache, the
     objects' sizes and the config."""
-    return {"data": str(data.resolve()), "data_manifest": data_manifest(data), "cache": cache_dir.name,
+    return {"data": str(data.resolve()), "data_manifest": read_gen_manifest(data), "cache": cache_dir.name,
             "cache_items": int(cache_items), "train_scenes": len(train_scenes), "val_scenes": len(val_scenes),
             # Inference refuses meshes far from these sizes (wrong units or a bundle for other objects).
             "objects": {objects[i].name: float(objects[i].diameter) for i in objects},

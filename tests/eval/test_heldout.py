@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 
 from rgbtrack.cli import SHIPPED_BUNDLE
 from rgbtrack.config import build
-from rgbtrack.data.layouts import GEN_PATHS
+from rgbtrack.data.layouts import GEN_PATHS, read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.data.synth.scenes import SceneConfig
 from rgbtrack.eval.heldout import (
@@ -38,7 +38,7 @@ from rgbtrack.eval.heldout import (
     training_pool,
 )
 from rgbtrack.models.bundle import ModelEntry, save_bundle
-from rgbtrack.train.build import data_manifest, provenance
+from rgbtrack.train.build import provenance
 from tests.conftest import compose_config, run_cli
 
 SEED = 7
@@ -88,7 +88,7 @@ def test_provenance_records_the_data_manifest_and_the_bundle_gives_its_pool(gen,
     pool = training_pool(_bundle(tmp_path, prov))
     assert pool.seeds == {SEED} and pool.renderers == {"mujoco"} and pool.crop_renderers == {"mujoco"}
     assert data_pool(gen).seeds == {SEED} and data_pool(gen).mode == "train"
-    assert data_pool(tmp_path) is None and data_manifest(tmp_path) is None
+    assert data_pool(tmp_path) is None and read_gen_manifest(tmp_path) is None
     # an external BOP folder (no manifest): recorded as None, its pool unknown
     ext = tmp_path / "ext"
     shutil.copytree(gen, ext)
@@ -132,7 +132,7 @@ def test_make_eval_set_makes_the_new_pool_and_refuses_an_other_renderer_that_is_
     d = make_eval_set("new_pool", train, tmp_path, mode="train", n=2, gen_args=args)
     assert (d.seed, d.renderer, d.relation) == (SEED + 1000, "mujoco", NEW)
     assert d.header == f"new pool (seed {SEED + 1000}, mujoco)"
-    m = data_manifest(d.path)
+    m = read_gen_manifest(d.path)
     assert m["seed"] == SEED + 1000 and {k: m[k] for k in ("objects", "units", "scene")} == \
         {k: train.manifest[k] for k in ("objects", "units", "scene")}
     with pytest.raises(HeldOutError, match="would be the new pool .* not the other renderer"):
