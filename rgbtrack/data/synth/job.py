@@ -13,15 +13,15 @@ import json
 import math
 import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from rgbtrack.data.bop import CameraInfo, GTPose, scene_dir, write_models
-from rgbtrack.data.demo_layout import write_demo_mesh
+from rgbtrack.data.bop import BopSceneWriter, CameraInfo, GTPose, scene_dir, write_models
+from rgbtrack.data.demo_layout import write_demo_frame, write_demo_mesh
 from rgbtrack.data.io import atomic_dir, remove_stale_tmp, write_json_atomic
 from rgbtrack.data.layouts import BOP_PATHS, DEMO_PATHS, GEN_PATHS, GEN_SPLIT, MM_PER_M, read_gen_manifest, write_cam_K
 from rgbtrack.data.objects import ObjectModel, load_object
@@ -39,7 +39,6 @@ from rgbtrack.data.synth.scenes import (
 )
 from rgbtrack.data.synth.sensor import apply_sensor, motion_blur, sample_sensor
 from rgbtrack.data.synth.textures import list_images
-from rgbtrack.data.synth.writer import FrameWriter
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.se3 import rotation_angle
 
@@ -167,9 +166,7 @@ def _init_worker(job: GenJob, objects: list[ObjectModel] | None = None) -> None:
     renderer = make_renderer(job.renderer, **{"shadows": job.scene.p_shadow > 0, **job.renderer_args})
     renderer.set_meshes([p.mesh for p in pool])
     photos = photo_library(job.backgrounds)
-    if "io" in _W:
-        _W["io"].close()
-    _W.update(job=job, objects=objects, pool=pool, renderer=renderer, photos=photos, io=FrameWriter())
+    _W.update(job=job, objects=objects, pool=pool, renderer=renderer, photos=photos)
 
 
 def scene_content(job: GenJob, pool: list[PoolMesh], photos: list[np.ndarray], n_objects: int, scene_id: int,
@@ -229,48 +226,42 @@ def make_scene(task: tuple[int, int]) -> dict:
     sensor = None
     if job.mode == "sequence":  # a camera's response; training images get it at training time
         sensor = sample_sensor(rng, cfg.exposure, cfg.noise_std, cfg.white_balance, cfg.gamma)
-    io: FrameWriter = _W["io"]
     with contextlib.ExitStack() as stack:
-        tmp = stack.enter_context(atomic_dir(final, overwrite=True))
-        folders = [tmp]
+        writer = stack.enter_context(BopSceneWriter(stack.enter_context(atomic_dir(final, overwrite=True)),
+                                                    rgb_ext=job.rgb_ext, depth_scale=DEPTH_SCALE))
         seq_tmp = None
         if job.mode == "sequence":
-            seq_tmp = stack.enter_context(atomic_dir(job.out / GEN_PATHS["sequence"].format(scene_id=scene_id),
-                                                     overwrite=True))
-            folders.append(seq_tmp)
-        try:
-            R_prev, c_prev = None, None
-            for im_id, frame in enumerate(frames):
-                rgb, depth, full, visib = render_frame(renderer, frame)
-                if sensor is not None:
-                    c = frame.state.K @ frame.T_cam_obj[0][:3, 3]
-                    c = c[:2] / c[2]
-                    if c_prev is not None:
-                        rgb = motion_blur(rgb, visib[0], c - c_prev, sensor.exposure)
-                    rgb = apply_sensor(rgb, sensor, rng)
-                    c_prev = c
-                gts = [GTPose(o, T) for o, T in zip(frame.obj_ids, frame.T_cam_obj, strict=True)]
-                camera = CameraInfo(frame.state.K, T_cam_world=frame.T_cam_world)
-                io.bop_frame(tmp, im_id, rgb, depth, camera, gts, full, visib, rgb_ext=job.rgb_ext,
-                             depth_scale=DEPTH_SCALE)
-                stats["frames"] += 1
-                if seq_tmp is not None:
-                    # FoundationPose demo layout: the first mask only (the tracker's input), poses in the user's frame
-                    obj = _W["objects"][frame.obj_ids[0] - 1]
-                    io.demo_frame(seq_tmp, im_id, rgb, depth, visib[0] if im_id == 0 else None,
-                                  obj.to_user(frame.T_cam_obj[0]))
-                    T = frame.T_cam_obj[0]
-                    c = frame.state.K @ T[:3, 3]
-                    stats["centre_px"].append((c[:2] / c[2]).tolist())
-                    stats["rot_deg"].append(0.0 if R_prev is None else
-                                            float(np.degrees(rotation_angle(R_prev, T[:3, :3]))))
-                    stats["outside"].append(outside_fraction(renderer, frame, 0))
-                    R_prev = T[:3, :3]
-        except BaseException:
-            with contextlib.suppress(Exception):  # the child finishes this scene's writes before it is removed
-                io.close_scene(*folders)
-            raise
-        stats["visib"] = io.close_scene(*folders)  # re-raises a failed write, inside the atomic folders
+            seq_final = job.out / GEN_PATHS["sequence"].format(scene_id=scene_id)
+            seq_tmp = stack.enter_context(atomic_dir(seq_final, overwrite=True))
+        # encoding and writing run on a thread (cv2 and file I/O release the GIL) while the next frame renders
+        io_thread = stack.enter_context(ThreadPoolExecutor(1))
+        pending = []
+        R_prev, c_prev = None, None
+        for im_id, frame in enumerate(frames):
+            rgb, depth, full, visib = render_frame(renderer, frame)
+            if sensor is not None:
+                c = frame.state.K @ frame.T_cam_obj[0][:3, 3]
+                c = c[:2] / c[2]
+                if c_prev is not None:
+                    rgb = motion_blur(rgb, visib[0], c - c_prev, sensor.exposure)
+                rgb = apply_sensor(rgb, sensor, rng)
+                c_prev = c
+            gts = [GTPose(o, T) for o, T in zip(frame.obj_ids, frame.T_cam_obj, strict=True)]
+            camera = CameraInfo(frame.state.K, T_cam_world=frame.T_cam_world)
+            pending.append(io_thread.submit(writer.add_frame, im_id, rgb, depth, camera, gts, full, visib))
+            stats["frames"] += 1
+            if seq_tmp is not None:
+                pending.append(io_thread.submit(_write_sequence_frame, seq_tmp, im_id, frame, rgb, depth, visib[0]))
+                T = frame.T_cam_obj[0]
+                c = frame.state.K @ T[:3, 3]
+                stats["centre_px"].append((c[:2] / c[2]).tolist())
+                stats["rot_deg"].append(0.0 if R_prev is None else float(np.degrees(rotation_angle(R_prev, T[:3, :3]))))
+                stats["outside"].append(outside_fraction(renderer, frame, 0))
+                R_prev = T[:3, :3]
+        for p in pending:  # re-raises a failed write here, inside the atomic folder
+            infos = p.result()
+            if infos is not None:
+                stats["visib"] += [i.visib_fract for i in infos]
         if seq_tmp is not None:
             obj = _W["objects"][frame.obj_ids[0] - 1]
             write_demo_mesh(seq_tmp, obj.mesh.copy().apply_translation(obj.offset), obj.name)  # the user's frame
@@ -278,6 +269,13 @@ def make_scene(task: tuple[int, int]) -> dict:
             stats["difficulty"] = sequence_difficulty(stats["centre_px"], stats["rot_deg"], stats["visib"],
                                                       stats["outside"])
     return stats
+
+
+def _write_sequence_frame(seq_dir: Path, i: int, frame: SynthFrame, rgb, depth, mask) -> None:
+    """FoundationPose demo layout: the first mask only (the tracker's input), poses in the user's frame."""
+    obj = _W["objects"][frame.obj_ids[0] - 1]
+    write_demo_frame(seq_dir, i, rgb, depth_m=depth, mask=mask if i == 0 else None,
+                     T_cam_obj=obj.to_user(frame.T_cam_obj[0]))
 
 
 def run(job: GenJob) -> dict:
@@ -299,20 +297,15 @@ def run(job: GenJob) -> dict:
                disable=not job.progress, dynamic_ncols=True)
     if job.workers == 1 or len(todo) <= 1:
         _init_worker(job, objects)
-        try:
-            for t in todo:
-                results.append(make_scene(t))
-                bar.update(t[1])
-        finally:
-            _W.pop("io").close()
+        for t in todo:
+            results.append(make_scene(t))
+            bar.update(t[1])
     else:
         ctx = mp.get_context("spawn")  # fresh GL state per worker; fork would share the EGL display
-        # not multiprocessing.Pool: its daemonic workers could not start their writer processes
-        with ProcessPoolExecutor(min(job.workers, len(todo)), mp_context=ctx, initializer=_init_worker,
-                                 initargs=(job,)) as workers:
-            for r in as_completed([workers.submit(make_scene, t) for t in todo]):
-                results.append(r.result())
-                bar.update(results[-1]["frames"])
+        with ctx.Pool(min(job.workers, len(todo)), initializer=_init_worker, initargs=(job,)) as workers:
+            for r in workers.imap_unordered(make_scene, todo):
+                results.append(r)
+                bar.update(r["frames"])
     bar.close()
     seconds = time.perf_counter() - t0
     made = sum(r["frames"] for r in results)
