@@ -3,7 +3,7 @@
 # short schedules) -> track generated sequences (overlay video) -> eval, printing the tables.
 # Held-out protocol (rgbtrack/eval/heldout.py): the training data is gen_data's seed 0, like the shipped
 # bundle's, so both are evaluated on one sequence of the new pool (seed 1000, same renderer) and one of the
-# other renderer (seed 2000, pyrender with MSAA and shadows); neither shares a seed with any training data.
+# other renderer (the same seed-1000 scenes drawn by pyrender with MSAA and shadows); neither shares a seed with any training data.
 # Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, DATA, RUNS, PY, OTHER_RENDERER.
 set -euo pipefail
 cd "$(dirname "$0")/.."

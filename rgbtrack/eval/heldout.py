@@ -227,10 +227,13 @@ class EvalSet:
     renderer: str | None
 
 
+# The other renderer draws the new pool's very scenes (same seed, same states): the gap between the two
+# columns is the renderer's alone, not that of other motions and backdrops (an earlier seed 2000 set
+# measured 0.22 AUC *above* its new pool, from easier sequences).
 EVAL_SETS = {
     "same_pool": EvalSet(SAME, 0, None),
     "new_pool": EvalSet(NEW, 1000, None),
-    "other_renderer": EvalSet(OTHER, 2000, "pyrender_hq"),
+    "other_renderer": EvalSet(OTHER, 1000, "pyrender_hq"),
 }
 
 
