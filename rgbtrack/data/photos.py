@@ -95,8 +95,3 @@ def photo_crop(rng: np.random.Generator, photos: list[np.ndarray], width: int, h
     if rng.random() < 0.5:
         out = out[:, ::-1]
     return np.ascontiguousarray(out, np.uint8).reshape(height, width, 3)
-
-
-def photo_texture(rng: np.random.Generator, photos: list[np.ndarray], size: int) -> np.ndarray:
-    """A square (size, size, 3) uint8 texture cut from a random photo (``photo_crop``)."""
-    return photo_crop(rng, photos, size, size)

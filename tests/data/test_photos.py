@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rgbtrack.data.photos import BUNDLED_PHOTOS, bundled_photo_dir, photo_crop, photo_library, photo_texture
+from rgbtrack.data.photos import BUNDLED_PHOTOS, bundled_photo_dir, photo_crop, photo_library
 
 
 def test_bundled_photos_load_and_are_real():
@@ -28,7 +28,7 @@ def test_crops_are_seeded_and_sized():
     assert a.shape == (64, 96, 3) and a.dtype == np.uint8 and a.flags.c_contiguous
     np.testing.assert_array_equal(a, b)
     rng = np.random.default_rng(0)
-    crops = [photo_texture(rng, photos, 32) for _ in range(8)]
+    crops = [photo_crop(rng, photos, 32, 32) for _ in range(8)]
     assert all(c.shape == (32, 32, 3) for c in crops)
     assert len({c.tobytes() for c in crops}) == 8
 

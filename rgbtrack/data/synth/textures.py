@@ -63,17 +63,3 @@ def list_images(folder: str | Path) -> list[Path]:
     if not files:
         raise ValueError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the background folder")
     return files
-
-
-def background_from_files(rng: np.random.Generator, files: list[Path], width: int, height: int) -> np.ndarray:
-    """A random crop of a random user image, resized to (height, width, 3) uint8 RGB."""
-    path = files[rng.integers(len(files))]
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"{path}: cannot read background image")
-    h, w = img.shape[:2]
-    s = rng.uniform(0.5, 1.0)
-    cw, ch = max(8, int(w * s)), max(8, int(h * s))
-    x0, y0 = rng.integers(0, w - cw + 1), rng.integers(0, h - ch + 1)
-    crop = img[y0 : y0 + ch, x0 : x0 + cw]
-    return cv2.cvtColor(cv2.resize(crop, (width, height)), cv2.COLOR_BGR2RGB)
