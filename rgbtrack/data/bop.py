@@ -149,16 +149,16 @@ def depth_to_png(depth_m: np.ndarray, depth_scale: float, name: str = "depth") -
     Raises:
         ValueError: negative or non-finite depth, or depth too large for uint16 at this scale.
     """
-    d = np.asarray(depth_m, np.float64)
-    if not np.all(np.isfinite(d)) or np.any(d < 0):
+    # float32 holds every uint16 value exactly; two reductions check the range (NaN fails both comparisons)
+    d = np.asarray(depth_m, np.float32)
+    lo, hi = (float(d.min()), float(d.max())) if d.size else (0.0, 0.0)
+    if not (lo >= 0 and np.isfinite(hi)):
         raise ValueError(f"{name}: depth must be finite and >= 0 metres (0 = no depth)")
-    v = np.rint(d * MM_PER_M / depth_scale)
-    if v.size and v.max() > np.iinfo(np.uint16).max:
-        max_m = np.iinfo(np.uint16).max * depth_scale / MM_PER_M
-        raise ValueError(
-            f"{name}: depth {d.max():.3f} m overflows uint16 at depth_scale {depth_scale} (max {max_m:.3f} m)"
-        )
-    return v.astype(np.uint16)
+    limit = np.iinfo(np.uint16).max * depth_scale / MM_PER_M
+    if hi * MM_PER_M / depth_scale >= np.iinfo(np.uint16).max + 0.5:
+        raise ValueError(f"{name}: depth {hi:.3f} m overflows uint16 at depth_scale {depth_scale} (max {limit:.3f} m)")
+    v = d * np.float32(MM_PER_M / depth_scale)
+    return np.rint(v, out=v).astype(np.uint16)
 
 
 def _pose_to_json(gt: GTPose) -> dict:

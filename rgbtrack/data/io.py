@@ -147,12 +147,13 @@ def encode_image(suffix: str, array: np.ndarray, jpeg_quality: int = 95) -> byte
         a = cv2.cvtColor(a, cv2.COLOR_RGBA2BGRA)
     elif a.ndim != 2:
         raise ValueError(f"image shape must be (H, W), (H, W, 3) or (H, W, 4), got {a.shape}")
-    # PNG level 1: masks and depth compress nearly as well as at the default level, several times faster;
-    # 1-bit masks encode ~5x faster again than 8-bit ones
+    # PNG level 1 with the SUB filter: depth encodes 2-4x faster than with libpng's adaptive choice of
+    # filters, no larger; 1-bit masks encode ~5x faster again than 8-bit ones
     if suffix != ".png":
         params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
     else:
-        params = [cv2.IMWRITE_PNG_COMPRESSION, 1] + ([cv2.IMWRITE_PNG_BILEVEL, 1] if mask else [])
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+        params += [cv2.IMWRITE_PNG_BILEVEL, 1] if mask else []
     ok, buf = cv2.imencode(suffix, np.ascontiguousarray(a), params)
     if not ok:
         raise ValueError(f"cv2.imencode failed for a {a.dtype} {a.shape} image as {suffix}")

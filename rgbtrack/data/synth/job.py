@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -194,7 +195,7 @@ def render_frame(renderer, frame: SynthFrame):
     """Render one frame: (rgb with the background composited, depth, amodal masks, visible masks)."""
     out = renderer.render(frame.state, mask_ids=frame.target_ids, amodal=True)
     rgb, depth = out.rgb[0], out.depth[0]
-    np.copyto(rgb, frame.background, where=(depth == 0)[..., None])
+    rgb = cv2.copyTo(frame.background, (depth == 0).view(np.uint8), rgb)  # ~25x faster than np.copyto(where=)
     # like a depth sensor's range: far floor beyond what the BOP depth PNG holds becomes "no depth"
     depth[depth > MAX_DEPTH_M] = 0.0
     visib = np.stack([out.instance[0] == j + 1 for j in range(len(frame.target_ids))])
@@ -278,14 +279,21 @@ def _write_sequence_frame(seq_dir: Path, i: int, frame: SynthFrame, rgb, depth, 
                      T_cam_obj=obj.to_user(frame.T_cam_obj[0]))
 
 
-def run(job: GenJob) -> dict:
-    """Run (or resume) the job; returns the summary printed by the CLI."""
+def prepare(job: GenJob) -> list[ObjectModel]:
+    """Check the job, load its objects (failing on a bad mesh before any worker starts), make or check the
+    output folder and write the BOP models; returns the objects."""
     job.validate()
-    t0 = time.perf_counter()
-    objects = load_objects(job)  # fail on a bad mesh before any worker starts
+    objects = load_objects(job)
     _prepare_out(job)
     write_models(job.out / BOP_PATHS["models_dir"], {i + 1: o.mesh for i, o in enumerate(objects)},
                  {i + 1: o.models_info() for i, o in enumerate(objects)})
+    return objects
+
+
+def run(job: GenJob) -> dict:
+    """Run (or resume) the job; returns the summary printed by the CLI."""
+    t0 = time.perf_counter()
+    objects = prepare(job)
     seq_len = sum(int(n) for _, n in job.scene.segments)
     tasks = [t for t in plan(job, seq_len) if t[0] % job.num_shards == job.shard]
     for parent in (job.out / GEN_SPLIT[job.mode], job.out / GEN_PATHS["sequences"]):

@@ -18,6 +18,7 @@ import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -130,15 +131,23 @@ BACKGROUNDS_PER_SCENE = 4
 
 
 def frame_background(rng: np.random.Generator, stock: list[np.ndarray]) -> np.ndarray:
-    """One of a scene's backgrounds, mirrored and shifted at random: a new backdrop every frame for the
-    cost of a copy (drawing a background is ~10x dearer)."""
+    """One of a scene's backgrounds, mirrored and shifted (rolled) at random: a new backdrop every frame for
+    the cost of a copy (drawing a background is ~10x dearer).
+
+    stock: (2H, 2W, 3) backgrounds tiled 2 x 2 (``np.tile(b, (2, 2, 1))``): a roll is then a crop, 4x
+    cheaper than ``np.roll``. Returns (H, W, 3) uint8.
+    """
     img = stock[rng.integers(len(stock))]
-    if rng.random() < 0.5:
-        img = img[:, ::-1]
-    if rng.random() < 0.5:
-        img = img[::-1]
-    h, w = img.shape[:2]
-    return np.roll(img, (int(rng.integers(h)), int(rng.integers(w))), axis=(0, 1))
+    flip_x, flip_y = rng.random() < 0.5, rng.random() < 0.5
+    h, w = img.shape[0] // 2, img.shape[1] // 2
+    dy, dx = int(rng.integers(h)), int(rng.integers(w))
+    # roll(mirror(b), d) == mirror(roll(b, -d)): crop the unmirrored tiling, then mirror with OpenCV (a
+    # numpy copy of a mirrored view is ~10x slower)
+    sy, sx = (-dy if flip_y else dy) % h, (-dx if flip_x else dx) % w
+    crop = img[h - sy : 2 * h - sy, w - sx : 2 * w - sx]
+    if flip_x or flip_y:
+        return cv2.flip(crop, -1 if flip_x and flip_y else int(flip_x))
+    return np.ascontiguousarray(crop)
 
 
 def _seeded_texture(seed: int, photos: list[np.ndarray], p_photo: float, size: int) -> np.ndarray:
@@ -307,7 +316,8 @@ def training_scene(pool: list[PoolMesh], cfg: SceneConfig, rng: np.random.Genera
         bodies.append(BodySpec(p, "free", make_T(R, [*xy, z]), v, rng.normal(0, cfg.spin, 3)))
     sim = PhysicsScene(pool, bodies)
     frames = _Frames(pool, bodies, rng, cfg, targets)
-    stock = [sample_background(rng, cfg, photos) for _ in range(min(n_frames, BACKGROUNDS_PER_SCENE))]
+    stock = [np.tile(sample_background(rng, cfg, photos), (2, 2, 1))
+             for _ in range(min(n_frames, BACKGROUNDS_PER_SCENE))]
     times = np.sort(rng.uniform(0.05, cfg.sim_seconds, n_frames))
     spin = [rng.normal(0, 1.0, 3) for _ in bodies]  # held bodies: rad/s
     t_now = 0.0
