@@ -73,10 +73,11 @@ def main(argv: list[str]) -> None:
         else:
             overrides.append(a)
     cfg = compose("train", overrides)
-    task, net, hyp = task_from_config(cfg)
     data = Path(cfg.data)
     train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), value(cfg.cache, "val_fraction", float))
-    spec = cache_spec(cfg, task, hyp, train_scenes)
+    objects = load_dataset_objects(data)
+    task, net, hyp = task_from_config(cfg, objects)
+    spec = cache_spec(cfg, task, hyp, train_scenes, objects)
     cache_dir = build_cache(data, spec, progress=False)
     meta = json.loads((cache_dir / "meta.json").read_text())
     t0 = time.perf_counter()

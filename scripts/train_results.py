@@ -5,8 +5,10 @@ seed rendered by pyrender with MSAA and shadows). The two held-out folders look 
 manifest's objects, units and scene settings; n_heldout images, evaluated whole) and are made once under
 heldout= (default DATA_heldout/), reused after.
 
-Refiner: mean ADD-S (and rotation / translation errors) of perturbed ground-truth poses (the training
-perturbation's full range, fixed seed) after 0..k refine iterations.
+Refiner: mean ADD-S (and rotation / translation errors) of perturbed ground-truth poses after 0..k refine
+iterations; the start poses are drawn as the bundle's training drew them (the uniform recipe: its full range;
+fixed seed), or with start=gaussian (MegaPose's) or start=uniform from conf/model/refiner.yaml's ranges of that
+distribution, so that bundles trained otherwise compare on the same start.
 The trained refiner's results are also given in quartiles of the true distance.
 Scorer groups: how often the top of a group of hypotheses drawn as in training is the positive.
 Scorer on the grid: for each held-out instance, the 252 grid rotations at a translation guess (the visible mask's box
@@ -16,7 +18,8 @@ refined hypothesis, what a perfect scorer would pick.
 
     python scripts/train_results.py bundle=runs/box.pt data=data/box [n_refine=100] [n_score=40]
         [iterations=3] [register_iterations=2] [n_heldout=200] [heldout=DIR]
-        [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [out=FILE.json]
+        [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [start=bundle|gaussian|uniform]
+        [out=FILE.json]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from rgbtrack.cli import compose
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
@@ -48,13 +52,14 @@ from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
-from rgbtrack.train.build import task_from_config
-from rgbtrack.train.samples import list_instances, split_scenes
+from rgbtrack.train.build import hypotheses_from_config, task_from_config
+from rgbtrack.train.samples import DISTRIBUTIONS, list_instances, split_scenes
 from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, pose_errors
 
 
 def _args(argv: list[str]) -> dict:
     args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2", "out": "",
+            "start": "bundle",
             "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": ""}
     for a in argv:
         k, _, v = a.partition("=")
@@ -203,6 +208,12 @@ def main(argv: list[str]) -> None:
             "scorer": {"trained": es.build(), "untrained": _untrained(es)}}
     ref_task, _, _ = task_from_config(OmegaConf.create(cfg))
     ref_task.val_iterations = int(args["iterations"])
+    if args["start"] in DISTRIBUTIONS:  # the default recipe's ranges of that distribution: bundles trained
+        # otherwise compare on the same start poses
+        node = compose("train", ["model=refiner", f"model.hypotheses.distribution={args['start']}"]).model.hypotheses
+        ref_task.hypotheses = hypotheses_from_config(node)
+    elif args["start"] != "bundle":
+        raise RgbtrackError(f"start={args['start']}: use bundle (as the bundle trained) or one of {DISTRIBUTIONS}")
     sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
     sets = {k: evaluate_set(path, scenes, nets, entries, (ref_task, sco_task), renderer, args)
             for k, (path, scenes, _) in folders.items()}

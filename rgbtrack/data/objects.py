@@ -14,6 +14,7 @@ it renders the dataset's PLY or the original textured mesh gen_data made it from
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import warnings
 from collections.abc import Iterator, Mapping
@@ -303,6 +304,20 @@ class ObjectSet(Mapping):
     def meshes(self) -> list[trimesh.Trimesh]:
         """The centred meshes in mesh-index order (``Renderer.set_meshes``)."""
         return [o.mesh for o in self._objects.values()]
+
+    def fingerprint(self) -> str:
+        """A hash of what a renderer draws of these objects (ids, geometry, texture or vertex colours), so that
+        crops rendered from the textured originals and from the BOP models' vertex colours never mix."""
+        h = hashlib.sha256()
+        for obj_id, o in self._objects.items():
+            v = o.mesh.visual
+            image = getattr(getattr(v, "material", None), "image", None) if v.kind == "texture" else None
+            parts = [np.int64(obj_id), o.mesh.vertices, o.mesh.faces,
+                     np.asarray(image) if image is not None else np.zeros(0),
+                     v.vertex_colors if v.kind == "vertex" else np.zeros(0)]
+            for a in parts:
+                h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()[:16]
 
 
 def load_dataset_objects(data_dir: str | Path, split: str | None = None) -> ObjectSet:

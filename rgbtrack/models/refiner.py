@@ -72,11 +72,12 @@ class RefineNet(nn.Module):
         heads: int = 4,
         dropout: float = 0.0,
         positions: str = "2d",
+        fusion: str = "late",
     ):
         super().__init__()
         rot_dim = _rot_dim(rot_rep)
         self.rot_rep = rot_rep
-        self.encoder = PairEncoder(width, in_channels, positions)
+        self.encoder = PairEncoder(width, in_channels, positions, fusion)
         self.trans_head = _head(self.encoder.dim, heads, dropout, 3)
         self.rot_head = _head(self.encoder.dim, heads, dropout, rot_dim)
 
@@ -114,14 +115,20 @@ def apply_refine(T_cam_obj, out: RefineOutput, radius, rot_rep: str, rot_normali
     dR = decoded_rotation(out, rot_rep, rot_normalizer)
     if rot_rep == "axis_angle":
         dR = axis_angle_to_matrix(dR)
-    t, r = T[:, :3, 3], _radius(radius, trans)
+    uv, z = refined_centre_depth(T[:, :3, 3], trans, _radius(radius, trans), trans_rep)
+    return make_T(dR @ T[:, :3, :3], torch.cat([uv * z, z], 1))
+
+
+def refined_centre_depth(t, trans, radius, trans_rep: str):
+    """Where a translation step moves the object's centre: t (N, 3) metres, trans (N, 3) raw outputs,
+    radius (N, 1) -> (uv (N, 2) normalised image coordinates x/z, y/z; z (N, 1) metres).
+
+    The two are what the point-matching loss takes apart (image-plane shift and depth)."""
     if trans_rep == "radius":
-        t_new = t + trans * r
-    else:
-        z = t[:, 2:3]
-        z_new = z * torch.exp(trans[:, 2:3] * DEPTH_UNIT)
-        t_new = torch.cat([(t[:, :2] / z + trans[:, :2] * r / z) * z_new, z_new], 1)
-    return make_T(dR @ T[:, :3, :3], t_new)
+        t_new = t + trans * radius
+        return t_new[:, :2] / t_new[:, 2:3], t_new[:, 2:3]
+    z = t[:, 2:3]
+    return t[:, :2] / z + trans[:, :2] * radius / z, z * torch.exp(trans[:, 2:3] * DEPTH_UNIT)
 
 
 def refine_targets(T_in, T_gt, radius, rot_rep: str, trans_rep: str = "radius"):

@@ -22,7 +22,7 @@ from rgbtrack.models.bundle import LEGACY_NET
 from rgbtrack.render import check_backend, make_renderer
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
-from rgbtrack.train.losses import LOSS_NORMS
+from rgbtrack.train.losses import LOSS_KINDS, LOSS_NORMS
 from rgbtrack.train.samples import (
     CACHE_DIR,
     CacheSpec,
@@ -38,6 +38,8 @@ from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
 
 log = logging.getLogger("rgbtrack.train")
 
+LOSS_POINTS = 256  # model points per object in the refiner's loss (of ObjectModel.model_points' 3000)
+
 # Keys of configs recorded by bundles of older versions, and what they mean now.
 _LEGACY_HYPOTHESES = {"trans_scale_random": lambda v: ("trans_scale_p", 1.0 if v else 0.0)}
 
@@ -52,8 +54,21 @@ def hypotheses_from_config(node) -> HypothesisSpec:
     return build(HypothesisSpec, hyp, where="model.hypotheses")
 
 
-def task_from_config(cfg: DictConfig):
-    """The task (refiner or scorer), its network arguments and its hypothesis spec."""
+def loss_points(objects, n: int = LOSS_POINTS) -> dict[int, np.ndarray]:
+    """{obj_id: (n, 3)} a fixed subset of each object's model points (centred mesh), for the refiner's loss."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for i in objects:
+        p = objects[i].model_points()
+        out[i] = p[rng.choice(len(p), min(n, len(p)), replace=False)].astype(np.float32)
+    return out
+
+
+def task_from_config(cfg: DictConfig, objects=None):
+    """The task (refiner or scorer), its network arguments and its hypothesis spec.
+
+    objects (an ObjectSet): the training objects, which the refiner's point-matching loss needs; evaluations
+    that only validate leave it out."""
     m = cfg.model
     hyp = hypotheses_from_config(m.hypotheses)
     inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
@@ -62,6 +77,9 @@ def task_from_config(cfg: DictConfig):
     # A config recorded by an older bundle may lack positions: its network was built with LEGACY_NET's.
     net = {"width": value(cfg.size, "width", float), "in_channels": 7 if inputs["validity"] else 6,
            "heads": value(m, "heads", int), "positions": str(m.get("positions", LEGACY_NET["positions"]))}
+    fusion = str(m.get("fusion", "late"))
+    if fusion != "late":  # recorded only when not the default, so that earlier runs resume as they were
+        net["fusion"] = fusion
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(value(m, "rot_normalizer_deg", float))),
                       trans_rep=m.trans_rep)
@@ -69,8 +87,13 @@ def task_from_config(cfg: DictConfig):
         norm = str(m.loss.get("norm", "l2"))
         if norm not in LOSS_NORMS:
             raise ConfigError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
+        # a config recorded by an older bundle has no loss.kind: it trained on the residuals
+        kind = str(m.loss.get("kind", "residual"))
+        if kind not in LOSS_KINDS:
+            raise ConfigError(f"model.loss.kind must be one of {list(LOSS_KINDS)}, got {kind!r}")
         task = RefinerTask(inputs, value(m.loss, "w_trans", float), value(m.loss, "w_rot", float), hyp,
-                           value(m, "val_iterations", int), norm)
+                           value(m, "val_iterations", int), norm, kind,
+                           loss_points(objects) if objects is not None and kind == "points" else None)
     elif m.kind == "scorer":
         task = ScorerTask(inputs, value(m, "margin", float), hyp)
     else:
@@ -78,8 +101,9 @@ def task_from_config(cfg: DictConfig):
     return task, net, hyp
 
 
-def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int]) -> CacheSpec:
-    """What the training cache of this config holds (the renderer too: another backend draws other crops)."""
+def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int], objects) -> CacheSpec:
+    """What the training cache of this config holds (the renderer and the meshes too: another backend, or the
+    BOP models' vertex colours where the textured originals moved, draw other crops)."""
     obj_ids = None if cfg.obj_ids is None else tuple(int(i) for i in cfg.obj_ids)
     per_instance = cfg.cache.per_instance if cfg.cache.per_instance is not None else cfg.model.per_instance
     args = plain(cfg.renderer.args) or {}
@@ -88,7 +112,7 @@ def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int])
                      crop_ratio=task.inputs["crop_ratio"], hypotheses=hyp, seed=value(cfg, "seed", int),
                      renderer=str(cfg.renderer.backend),
                      renderer_args=tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(args.items())),
-                     with_depth=task.inputs["depth_input"])
+                     with_depth=task.inputs["depth_input"], meshes=objects.fingerprint())
 
 
 def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, train_scenes: list[int],
@@ -109,13 +133,14 @@ def run(cfg: DictConfig) -> dict:
     loop = build(LoopSettings, cfg.train, where="train")
     if loop.max_steps <= 0 or loop.batch_size <= 0:
         raise TrainError(f"train.max_steps and train.batch_size must be > 0, got {loop.max_steps}, {loop.batch_size}")
-    task, net, hyp = task_from_config(cfg)
     augment = build(AugmentSpec, cfg.augment, where="augment")
     check_backend(str(cfg.renderer.backend))
     data = Path(cfg.data)
     ds = check_data_dir(data)
+    objects = load_dataset_objects(data)
+    task, net, hyp = task_from_config(cfg, objects)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
-    spec = cache_spec(cfg, task, hyp, train_scenes)
+    spec = cache_spec(cfg, task, hyp, train_scenes, objects)
     lead = not dist.is_initialized() or dist.get_rank() == 0
     t0 = time.perf_counter()
     cache_dir = data / CACHE_DIR / spec.key()
@@ -126,7 +151,6 @@ def run(cfg: DictConfig) -> dict:
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
     val = None
-    objects = load_dataset_objects(data)
     if lead:
         val_inst = list_instances(ds, val_scenes, None if spec.obj_ids is None else list(spec.obj_ids),
                                   spec.min_visib)

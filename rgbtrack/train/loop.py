@@ -93,6 +93,16 @@ def step_rows(n_items: int, batch: int, seed: int, step: int, rank: int, world: 
     return np.sort(rows[rank::world][:batch])
 
 
+def pairs_seen(n_items: int, batch: int, seed: int, steps: int, world: int) -> dict[str, float]:
+    """How much of the cache ``steps`` steps draw (all processes): distinct rows, and the mean number of
+    times each drawn row is seen (a pair seen many times is learnt by heart, not from)."""
+    seen = np.zeros(n_items, bool)
+    for step in range(steps):
+        seen[step_rows(n_items, batch * world, seed, step, 0, 1)] = True  # every process's rows of the step
+    distinct = int(seen.sum())
+    return {"distinct_pairs_seen": distinct, "uses_per_pair": steps * batch * world / max(distinct, 1)}
+
+
 class Trainer:
     """Trains one network of a task on a crop cache; rank 0 validates, logs and checkpoints.
 
@@ -308,6 +318,7 @@ class Trainer:
         state = (torch.load(best_path, map_location="cpu", weights_only=False)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
+                **pairs_seen(len(self.cache["rgb_A"]), self.items_per_step, self.seed, self.step, self.world),
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
                            provenance=_plain(prov))

@@ -35,6 +35,21 @@ def perturb_poses(
     return T
 
 
+def perturb_poses_gaussian(
+    T_cam_obj: np.ndarray, rng: np.random.Generator, trans_std: tuple[float, float, float], rot_std: float
+) -> np.ndarray:
+    """MegaPose's perturbation, in the camera frame as the refiner corrects them (t + dt, dR @ R).
+
+    T_cam_obj: (N, 4, 4); trans_std: per-axis std of the Gaussian translation offset, metres; rot_std: std
+    of each of the three Euler angles (xyz) of dR, radians -> (N, 4, 4).
+    """
+    T = np.array(T_cam_obj, np.float64).reshape(-1, 4, 4)
+    n = len(T)
+    T[:, :3, 3] += rng.normal(size=(n, 3)) * np.asarray(trans_std, np.float64)
+    T[:, :3, :3] = Rotation.from_euler("xyz", rng.normal(0.0, rot_std, size=(n, 3))).as_matrix() @ T[:, :3, :3]
+    return T
+
+
 def closest_symmetric(T_gt: np.ndarray, T_ref: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
     """For each reference pose, the symmetric equivalent of the ground truth nearest to it in rotation.
 

@@ -23,7 +23,13 @@ from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.crop import box_3d, crop_window, warp_to_crop
 from rgbtrack.models.crops import crop_pairs
-from rgbtrack.train.perturb import closest_symmetric, perturb_poses, random_rotations, symmetric_rotation_error
+from rgbtrack.train.perturb import (
+    closest_symmetric,
+    perturb_poses,
+    perturb_poses_gaussian,
+    random_rotations,
+    symmetric_rotation_error,
+)
 
 CACHE_DIR = "rgbtrack_cache"
 # 2: targets in the centred mesh frame, symmetries in metres, the renderer in the key
@@ -45,15 +51,18 @@ class Instance:
     obj_id: int
 
 
+DISTRIBUTIONS = ("uniform", "gaussian")
+
+
 @dataclass(frozen=True)
 class HypothesisSpec:
     """How the hypotheses of one training item are drawn around the ground truth (metres, degrees).
 
-    group_size 1 is a refiner item: one pose perturbed by up to trans_max and rot_max_deg; with
-    probability trans_scale_p the translation bound is first scaled by u ~ U(0, 1), so that many pairs
-    are nearly aligned: only there can a network learn the rotation step from RGB (the rotation loss stays
-    at chance when every pair is offset), and aligned pairs are what later iterations see. The other
-    items keep the full bound, the first iteration's large offsets. A scorer
+    group_size 1 is a refiner item: one perturbed pose. ``distribution`` "gaussian" is MegaPose's: Gaussian
+    translation offsets of std trans_std per axis and Euler angles of std rot_std_deg each; validation
+    draws its start poses the same way. "uniform" (the earlier recipe) perturbs by up to trans_max and
+    rot_max_deg; with probability trans_scale_p the translation bound is first scaled by u ~ U(0, 1), so
+    that many pairs are nearly aligned. A scorer
     item is a group: n_pos positives within pos_rot_max_deg (< positive_deg), n_near negatives
     between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond that; all share
     the translation noise trans_max, so rotation is what tells them apart.
@@ -63,9 +72,12 @@ class HypothesisSpec:
     """
 
     group_size: int
-    trans_max: tuple[float, float, float]
+    trans_max: tuple[float, float, float] | None = None
     rot_max_deg: float | None = None
     trans_scale_p: float | None = None
+    distribution: str = "uniform"
+    trans_std: tuple[float, float, float] | None = None
+    rot_std_deg: float | None = None
     n_pos: int | None = None
     n_near: int | None = None
     pos_rot_max_deg: float | None = None
@@ -73,8 +85,14 @@ class HypothesisSpec:
     positive_deg: float | None = None
 
     def __post_init__(self):
-        need = ("rot_max_deg", "trans_scale_p") if self.group_size == 1 else (
-            "n_pos", "n_near", "pos_rot_max_deg", "near_rot_max_deg", "positive_deg")
+        if self.distribution not in DISTRIBUTIONS:
+            raise ValueError(f"distribution must be one of {list(DISTRIBUTIONS)}, got {self.distribution!r}")
+        if self.group_size != 1:
+            need = ("trans_max", "n_pos", "n_near", "pos_rot_max_deg", "near_rot_max_deg", "positive_deg")
+        elif self.distribution == "gaussian":
+            need = ("trans_std", "rot_std_deg")
+        else:
+            need = ("trans_max", "rot_max_deg", "trans_scale_p")
         missing = [k for k in need if getattr(self, k) is None]
         if missing:
             kind = "refiner items (group_size 1)" if self.group_size == 1 else "scorer groups"
@@ -83,6 +101,8 @@ class HypothesisSpec:
 
 def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: HypothesisSpec) -> np.ndarray:
     """(group_size, 4, 4) hypotheses around the ground truth T_gt (4, 4), in random order for groups."""
+    if spec.group_size == 1 and spec.distribution == "gaussian":
+        return perturb_poses_gaussian(T_gt[None], rng, spec.trans_std, np.deg2rad(spec.rot_std_deg))
     if spec.group_size == 1:
         scale = rng.uniform() if rng.uniform() < spec.trans_scale_p else 1.0
         return perturb_poses(T_gt[None], rng, np.asarray(spec.trans_max) * scale, np.deg2rad(spec.rot_max_deg))
@@ -145,6 +165,7 @@ class CacheSpec:
     renderer_args: tuple = ()
     with_depth: bool = False
     chunk_instances: int = 256
+    meshes: str = ""  # ObjectSet.fingerprint() of the meshes the crops are rendered from
 
     def key(self) -> str:
         blob = json.dumps({"v": CACHE_VERSION, **asdict(self)}, sort_keys=True).encode()

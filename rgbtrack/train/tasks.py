@@ -16,16 +16,16 @@ from rgbtrack.data.objects import ObjectSet
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
-from rgbtrack.models.refiner import decoded_rotation, refine_targets
+from rgbtrack.models.refiner import RefineOutput, decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
-from rgbtrack.train.losses import pairwise_hinge, refiner_loss
+from rgbtrack.train.losses import LOSS_KINDS, pairwise_hinge, point_matching_loss, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
 from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
 
 
 @dataclass
 class PairBatch:
-    """N = items x group_size crop pairs: A, B (N, C, S, S); T_hyp, T_gt (N, 4, 4); radius (N,); label (N,)."""
+    """N = items x group_size crop pairs: A, B (N, C, S, S); T_hyp, T_gt (N, 4, 4); radius, label, obj_id (N,)."""
 
     A: torch.Tensor
     B: torch.Tensor
@@ -34,6 +34,7 @@ class PairBatch:
     radius: torch.Tensor
     label: torch.Tensor
     group_size: int
+    obj_id: torch.Tensor
 
 
 def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augment: AugmentSpec | None,
@@ -59,6 +60,7 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
         A=A.to(device, memory_format=torch.channels_last), B=B.to(device, memory_format=torch.channels_last),
         T_hyp=T_hyp.to(device), T_gt=rows("T_gt").to(device), radius=radius.to(device),
         label=rows("label").to(device), group_size=L,
+        obj_id=torch.from_numpy(np.repeat(cache["obj_id"][idx], L)).to(device),
     )
 
 
@@ -102,32 +104,55 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSe
 
 
 class RefinerTask:
-    """L2 (or L1) on the pose update; validation refines perturbed poses 1..k times and reports ADD-S and errors."""
+    """The point-matching loss (or L2 / L1 on the pose update); validation refines start poses drawn as in
+    training 1..k times and reports ADD-S and errors.
+
+    loss_kind "points": ``point_matching_loss`` on ``points`` ({obj_id: (P, 3) centred-mesh points}, needed
+    for training only); "residual": ``refiner_loss`` (w_trans, w_rot, norm), the earlier recipe.
+    """
 
     kind = "refiner"
 
     def __init__(self, inputs: dict, w_trans: float, w_rot: float, hypotheses: HypothesisSpec,
-                 val_iterations: int, norm: str = "l2"):
+                 val_iterations: int, norm: str = "l2", loss_kind: str = "residual",
+                 points: dict[int, np.ndarray] | None = None):
+        if loss_kind not in LOSS_KINDS:
+            raise ValueError(f"loss kind must be one of {list(LOSS_KINDS)}, got {loss_kind!r}")
         self.inputs = inputs
         self.w_trans, self.w_rot, self.norm = w_trans, w_rot, norm
         self.hypotheses = hypotheses
         self.val_iterations = val_iterations
+        self.loss_kind = loss_kind
+        self._points = None
+        if points:  # obj_id -> row of one (n_ids, P, 3) table
+            ids = sorted(points)
+            self._point_row = torch.full((max(ids) + 1,), -1, dtype=torch.long)
+            self._point_row[ids] = torch.arange(len(ids))
+            self._points = torch.from_numpy(np.stack([points[i] for i in ids])).float()
 
     def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
         out = model(batch.A, batch.B)
+        out = RefineOutput(trans=out.trans.float(), rot=out.rot.float())
         rot_rep, rot_norm = self.inputs["rot_rep"], self.inputs["rot_normalizer"]
+        if self.loss_kind == "points":
+            if self._points is None:
+                raise ValueError("the point-matching loss needs the objects' points (RefinerTask(points=...))")
+            pts = self._points.to(batch.A.device)[self._point_row.to(batch.A.device)[batch.obj_id.long()]]
+            return point_matching_loss(out, batch.T_hyp.float(), batch.T_gt.float(), pts, batch.radius, rot_rep,
+                                       rot_norm, self.inputs["trans_rep"])
         t_target, r_target = refine_targets(batch.T_hyp, batch.T_gt, batch.radius, rot_rep, self.inputs["trans_rep"])
         r_pred = decoded_rotation(out, rot_rep, rot_norm)
         scale = rot_norm if rot_rep == "axis_angle" else 1.0
-        return refiner_loss(out.trans.float(), t_target, r_pred.float(), r_target, self.w_trans, self.w_rot, scale,
-                            self.norm)
+        return refiner_loss(out.trans, t_target, r_pred, r_target, self.w_trans, self.w_rot, scale, self.norm)
 
     def start_poses(self, frames: list[ValFrame], seed: int) -> list[np.ndarray]:
-        """The fixed perturbed start pose of each validation frame (same at every validation), drawn from the
-        full perturbation range."""
+        """The fixed start pose of each validation frame (same at every validation): drawn as training draws
+        them (the uniform recipe: from its full range, no translation scaling)."""
         rng = np.random.default_rng([seed, 7919])
         h = self.hypotheses
-        return [perturb_poses(f.T_gt[None], rng, h.trans_max, np.deg2rad(h.rot_max_deg))[0] for f in frames]
+        if h.distribution == "uniform":
+            return [perturb_poses(f.T_gt[None], rng, h.trans_max, np.deg2rad(h.rot_max_deg))[0] for f in frames]
+        return [sample_hypotheses(f.T_gt, rng, h)[0] for f in frames]
 
     def refine_poses(self, model, frames: list[ValFrame], renderer, seed: int, device) -> np.ndarray:
         """The fixed perturbed start poses, then the poses after each of k refine iterations -> (k+1, N, 4, 4)."""

@@ -3,6 +3,8 @@ models not centred, non-contiguous obj_ids, a symmetric object; the training cro
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -16,7 +18,7 @@ from rgbtrack.data.bop import (
     scene_dir,
     write_models,
 )
-from rgbtrack.data.objects import load_dataset_objects, models_info_from_mesh, symmetries_from_info
+from rgbtrack.data.objects import ObjectSet, load_dataset_objects, models_info_from_mesh, symmetries_from_info
 from rgbtrack.geometry.se3 import make_T, transform_points
 from rgbtrack.render import make_renderer
 from rgbtrack.train.samples import CacheSpec, HypothesisSpec, Instance, render_item
@@ -127,3 +129,16 @@ def test_models_info_converts_mm_to_m():
         transform_points(S[:12], on_axis), np.broadcast_to(on_axis, (12, 3, 3)), atol=1e-12
     )
     np.testing.assert_array_equal(symmetries_from_info(models_info_from_mm(lengths)), np.eye(4)[None])
+
+
+def test_fingerprint_changes_with_what_the_renderer_draws(bop_root):
+    """Training caches are keyed by it: the same objects hash alike, other geometry or colours do not."""
+    a, b = load_dataset_objects(bop_root), load_dataset_objects(bop_root)
+    assert a.fingerprint() == b.fingerprint()
+    obj_id = min(a)
+    recoloured = a[obj_id].mesh.copy()
+    recoloured.visual.vertex_colors = np.full((len(recoloured.vertices), 4), 200, np.uint8)
+    moved = a[obj_id].mesh.copy().apply_translation([0.001, 0, 0])
+    for mesh in (recoloured, moved):
+        other = ObjectSet({**{i: a[i] for i in a}, obj_id: replace(a[obj_id], mesh=mesh)})
+        assert other.fingerprint() != a.fingerprint()

@@ -54,6 +54,18 @@ def test_refinenet_output_shapes(rot_rep, rot_dim):
     assert net.encoder(*_pair(2, 64)).shape == (2, 64, net.encoder.dim) and net.encoder.dim == 128
 
 
+def test_early_fusion_compares_the_crops_from_the_first_layer():
+    net = RefineNet(width=0.25, fusion="early").eval()
+    A, B = _pair(2, 64)
+    assert net.encoder(A, B).shape == (2, 64, net.encoder.dim)
+    assert net.encoder.encode_single[0][0].in_channels == 2 * A.shape[1]  # both crops in the first conv
+    with torch.no_grad():  # the first layer's output already depends on B, not only A
+        first = net.encoder.encode_single[0]
+        assert not torch.allclose(first(torch.cat([A, B], 1)), first(torch.cat([A, A], 1)))
+    with pytest.raises(ValueError, match="fusion"):
+        RefineNet(width=0.25, fusion="middle")
+
+
 def test_scorenet_output_shape_and_group_check():
     net = ScoreNet(width=0.25)
     assert net(*_pair(6, 64), group_size=3).shape == (2, 3)

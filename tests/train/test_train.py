@@ -15,6 +15,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.models.bundle import load_bundle
 from rgbtrack.train.build import task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
@@ -96,7 +97,8 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
 
 def _trainer(tiny_data, run_dir, steps, with_depth=False, **loop):
     cfg = compose_config("train", [f"data={tiny_data}", *TINY, f"train.max_steps={steps}", "train.batch_size=4"])
-    task, net, _ = task_from_config(cfg)
+    task, net, _ = task_from_config(cfg, load_dataset_objects(tiny_data))
+
     def refiner_caches():
         metas = sorted((tiny_data / "rgbtrack_cache").glob("*/meta.json"))
         return [p.parent for p in metas if (sp := json.loads(p.read_text())["spec"])["hypotheses"]["group_size"] == 1
@@ -200,6 +202,21 @@ def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
     assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_point_matching_loss_and_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
+    """The recipe's alternatives (model.loss.kind=points, model.hypotheses.distribution=gaussian, early fusion)
+    run end to end: the loss's three parts are logged and the bundle records how much of the cache was seen."""
+    out = tmp_path / "r"
+    run_cli("train", f"data={tiny_data}", f"out={out}", "model.loss.kind=points", "model.fusion=early",
+            "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4", *TINY)
+    for part in ("rot", "xy", "z"):
+        assert len(_scalars(out, f"train/{part}")) == 4
+    entry = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"]
+    assert entry.net["fusion"] == "early"
+    assert 0 < entry.provenance["distinct_pairs_seen"] <= 16 and entry.provenance["uses_per_pair"] >= 1.0
+    bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", "model.loss.kind=ssim", check=False)
+    assert bad.returncode != 0 and "model.loss.kind" in bad.stderr and "Traceback" not in bad.stderr
+
+
 @pytest.mark.slow
 def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
     out = tmp_path / "ddp"
@@ -268,6 +285,17 @@ def test_the_shipped_bundles_training_config_still_builds_its_tasks():
     entries = load_bundle(SHIPPED_BUNDLE, require=("refiner", "scorer"))
     task, net, hyp = task_from_config(OmegaConf.create(entries["refiner"].provenance["config"]))
     assert task.kind == "refiner" and task.norm == "l2" and hyp.trans_scale_p == 1.0
+    assert task.loss_kind == "residual" and hyp.distribution == "uniform"  # what older bundles trained with
     assert net == {"positions": "1d", **entries["refiner"].net}  # the constructors' default
     task, net, _ = task_from_config(OmegaConf.create(entries["scorer"].provenance["config"]))
     assert task.kind == "scorer" and net == {"positions": "1d", **entries["scorer"].net}
+
+
+def test_pairs_seen_counts_the_rows_the_steps_draw():
+    from rgbtrack.train.loop import pairs_seen, step_rows
+
+    small = pairs_seen(10, 4, 0, 100, 1)
+    assert small == {"distinct_pairs_seen": 10, "uses_per_pair": 40.0}
+    big = pairs_seen(100000, 4, 0, 5, 2)  # two processes draw 8 rows a step: (almost surely) all distinct
+    rows = {int(r) for s in range(5) for rank in range(2) for r in step_rows(100000, 4, 0, s, rank, 2)}
+    assert big["distinct_pairs_seen"] == len(rows) == 40
