@@ -1,5 +1,5 @@
 # python -m rgbtrack.train model=refiner|scorer data=DIR out=RUNDIR size=cpu|full trainer=cpu|gpu|ddp renderer=mujoco|pyrender
-#   train.max_steps=N [any other key below]; a RUNDIR that holds a checkpoint is resumed.
+#   train.max_steps=N [init=BUNDLE_OR_RUNDIR] [any other key below]; a RUNDIR that holds a checkpoint is resumed.
 defaults:
   - renderer: mujoco  # renders the crop cache and validation crops (part of the cache's key)
   - model: refiner
@@ -12,6 +12,7 @@ data: data/gen        # a gen_data BOP folder (train_pbr/)
 out: runs/${model.kind}
 seed: 0
 obj_ids: null         # objects to train on (BOP obj_id list); null = all in data
+init: null            # a bundle or run folder of the same network to start from (fine-tuning); a resumed run ignores it
 progress: true
 
 train:

@@ -166,7 +166,7 @@ def run(cfg: DictConfig) -> dict:
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
     prov = provenance(cfg, data, cache_dir, len(cache["rgb_A"]), train_scenes, val_scenes, objects)
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
-                      provenance=prov, progress=bool(cfg.progress))
+                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
     t1 = time.perf_counter()
     result = trainer.fit()
     result["train_seconds"] = round(time.perf_counter() - t1, 1)

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from rgbtrack.config import yaml_defaults
 from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.models.bundle import ModelEntry, build_net, save_bundle
+from rgbtrack.models.bundle import LEGACY_NET, BundleError, ModelEntry, build_net, load_bundle, save_bundle
 from rgbtrack.models.info import count_parameters, describe
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.tasks import make_batch
@@ -113,12 +113,13 @@ class Trainer:
         run_dir: checkpoints/, tb/ and bundle.pt go here.
         val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
+        init: a bundle or run folder whose weights a new run starts from (a resumed run keeps its own).
     """
 
     def __init__(self, task, net: dict, cache: dict[str, np.ndarray], run_dir: Path, loop: LoopSettings,
                  hw: Hardware, augment: AugmentSpec | None, seed: int, val=None, provenance: dict | None = None,
-                 progress: bool = True):
-        self.task, self.net_args, self.cache = task, dict(net), cache
+                 progress: bool = True, init: str | Path | None = None):
+        self.task, self.net_args, self.cache, self.init = task, dict(net), cache, init
         self.run_dir, self.loop, self.hw, self.augment, self.seed = Path(run_dir), loop, hw, augment, seed
         self.val, self.provenance, self.progress = val, dict(provenance or {}), progress
         self.rank, self.world = 0, 1
@@ -187,6 +188,19 @@ class Trainer:
         np.random.set_state(st["rng"]["numpy"])
         random.setstate(st["rng"]["python"])
         return True
+
+    def init_weights(self, path: str | Path) -> None:
+        """Start from the weights of a bundle, or a run folder's bundle, of the same network (fine-tuning,
+        e.g. a new object from another object's bundle); optimiser and schedule start afresh."""
+        try:
+            entry = load_bundle(path, require=(self.task.kind,))[self.task.kind]
+        except BundleError as e:
+            raise TrainError(f"init: {e}") from None
+        if entry.net != {**LEGACY_NET, **self.net_args}:
+            raise TrainError(f"init={path}: its {self.task.kind} network {entry.net} is not this run's "
+                             f"{self.net_args}; set size= and model.* as it was trained")
+        self.model.load_state_dict(entry.state_dict)
+        self.provenance["init"] = str(path)
 
     # ---- one step ---------------------------------------------------------------------------------------
 
@@ -260,8 +274,11 @@ class Trainer:
 
         lead = self.rank == 0
         resumed = self.resume()
+        if not resumed and self.init is not None:
+            self.init_weights(self.init)
         if lead and not resumed:
-            log.info("no checkpoint in %s: starting from step 0", self.ckpt_dir)
+            log.info("no checkpoint in %s: starting from step 0%s", self.ckpt_dir,
+                     f" with the weights of {self.init}" if self.init is not None else "")
         tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step) if lead else None
         if lead:
             crop = self.task.inputs["crop_size"]

@@ -217,6 +217,26 @@ def test_point_matching_loss_and_gaussian_starts_train_from_the_cli(tiny_data, t
     assert bad.returncode != 0 and "model.loss.kind" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_init_starts_a_run_from_another_runs_weights(tiny_data, tmp_path):
+    first = tmp_path / "first"
+    run_cli("train", f"data={tiny_data}", f"out={first}", "train.max_steps=3", "train.batch_size=4", *TINY)
+    # lr 0: the fine-tuned run's weights stay those it started from (BatchNorm statistics still move)
+    tuned = tmp_path / "tuned"
+    run_cli("train", f"data={tiny_data}", f"out={tuned}", f"init={first}", "train.max_steps=2", "train.lr=0",
+            "train.batch_size=4", *TINY)
+    a = load_bundle(first / "bundle.pt", require=("refiner",))["refiner"]
+    b = load_bundle(tuned / "bundle.pt", require=("refiner",))["refiner"]
+    assert b.provenance["init"] == str(first)
+    weights = [k for k in a.state_dict if k.endswith("weight")]
+    assert weights and all(torch.equal(a.state_dict[k], b.state_dict[k]) for k in weights)
+    bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'bad'}", f"init={first}", "size.width=0.25",
+                  "train.max_steps=1", *TINY[1:], check=False)
+    assert bad.returncode != 0 and "init=" in bad.stderr and "network" in bad.stderr and "Traceback" not in bad.stderr
+    missing = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'm'}", f"init={tmp_path / 'none.pt'}",
+                      "train.max_steps=1", *TINY, check=False)
+    assert missing.returncode != 0 and "not found" in missing.stderr and "Traceback" not in missing.stderr
+
+
 @pytest.mark.slow
 def test_ddp_with_gloo_on_two_processes(tiny_data, tmp_path):
     out = tmp_path / "ddp"
