@@ -103,6 +103,12 @@ def decoded_rotation(out: RefineOutput, rot_rep: str, rot_normalizer: float):
     return rotation_6d_to_matrix(rot)
 
 
+def rotation_step(out: RefineOutput, rot_rep: str, rot_normalizer: float):
+    """The rotation step of ``decoded_rotation`` as (N, 3, 3) matrices (what ``apply_refine`` left-multiplies)."""
+    dR = decoded_rotation(out, rot_rep, rot_normalizer)
+    return axis_angle_to_matrix(dR) if rot_rep == "axis_angle" else dR
+
+
 def apply_refine(T_cam_obj, out: RefineOutput, radius, rot_rep: str, rot_normalizer: float,
                  trans_rep: str = "radius"):
     """Apply a refiner step in the camera frame: translation per ``trans_rep`` (module doc), R+ = dR @ R.
@@ -112,9 +118,7 @@ def apply_refine(T_cam_obj, out: RefineOutput, radius, rot_rep: str, rot_normali
     _check_trans_rep(trans_rep)
     T = check_shape(T_cam_obj, ("N", 4, 4), "T_cam_obj")
     trans = check_shape(out.trans, (T.shape[0], 3), "out.trans")
-    dR = decoded_rotation(out, rot_rep, rot_normalizer)
-    if rot_rep == "axis_angle":
-        dR = axis_angle_to_matrix(dR)
+    dR = rotation_step(out, rot_rep, rot_normalizer)
     uv, z = refined_centre_depth(T[:, :3, 3], trans, _radius(radius, trans), trans_rep)
     return make_T(dR @ T[:, :3, :3], torch.cat([uv * z, z], 1))
 

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from rgbtrack.geometry.se3 import axis_angle_to_matrix
-from rgbtrack.models.refiner import RefineOutput, decoded_rotation, refined_centre_depth
+from rgbtrack.models.refiner import RefineOutput, refined_centre_depth, rotation_step
 
 LOSS_NORMS = ("l2", "l1")
 LOSS_KINDS = ("points", "residual")
@@ -22,9 +21,7 @@ def point_matching_loss(
     out: the refiner's raw outputs for T_in; T_in, T_gt: (N, 4, 4); points: (N, P, 3) object-frame points of
     each item's object; radius: (N,) metres -> (rot + xy + z, {"rot": .., "xy": .., "z": ..}).
     """
-    dR = decoded_rotation(out, rot_rep, rot_normalizer)
-    if rot_rep == "axis_angle":
-        dR = axis_angle_to_matrix(dR)
+    dR = rotation_step(out, rot_rep, rot_normalizer)
     r = radius.reshape(-1, 1).to(out.trans)
     R_gt, t_gt = T_gt[:, :3, :3], T_gt[:, :3, 3]
     uv, z = refined_centre_depth(T_in[:, :3, 3], out.trans, r, trans_rep)
