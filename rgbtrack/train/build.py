@@ -35,6 +35,7 @@ from rgbtrack.train.samples import (
     split_scenes,
 )
 from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
+from rgbtrack.train.unroll import UnrollPool, UnrollSpec
 
 log = logging.getLogger("rgbtrack.train")
 
@@ -101,6 +102,14 @@ def task_from_config(cfg: DictConfig, objects=None):
     return task, net, hyp
 
 
+def unroll_spec(cfg: DictConfig) -> UnrollSpec:
+    """``model.unroll`` (the refiner's; a scorer or an older bundle's config has none: off)."""
+    node = cfg.model.get("unroll")
+    if cfg.model.kind != "refiner" or node is None:
+        return UnrollSpec(iterations=1)
+    return build(UnrollSpec, node, where="model.unroll")
+
+
 def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int], objects) -> CacheSpec:
     """What the training cache of this config holds (the renderer and the meshes too: another backend, or the
     BOP models' vertex colours where the textured originals moved, draw other crops)."""
@@ -139,6 +148,7 @@ def run(cfg: DictConfig) -> dict:
     ds = check_data_dir(data)
     objects = load_dataset_objects(data)
     task, net, hyp = task_from_config(cfg, objects)
+    unroll = unroll_spec(cfg)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
     spec = cache_spec(cfg, task, hyp, train_scenes, objects)
     lead = not dist.is_initialized() or dist.get_rank() == 0
@@ -150,23 +160,23 @@ def run(cfg: DictConfig) -> dict:
         dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
+    def make():
+        r = make_renderer(spec.renderer, **dict(spec.renderer_args))
+        r.set_meshes(objects.meshes)
+        return r
+
     val = None
     if lead:
         val_inst = list_instances(ds, val_scenes, None if spec.obj_ids is None else list(spec.obj_ids),
                                   spec.min_visib)
         frames = load_val_frames(ds, val_inst, objects, value(cfg.cache, "val_instances", int))
-
-        def make():
-            r = make_renderer(spec.renderer, **dict(spec.renderer_args))
-            r.set_meshes(objects.meshes)
-            return r
-
         val = (frames, make) if frames else None
         log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
     prov = provenance(cfg, data, cache_dir, len(cache["rgb_A"]), train_scenes, val_scenes, objects)
+    pool = UnrollPool(unroll, data, objects, spec, make, task.inputs) if unroll.active else None
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
-                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
+                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"), pool=pool)
     t1 = time.perf_counter()
     result = trainer.fit()
     result["train_seconds"] = round(time.perf_counter() - t1, 1)

@@ -27,7 +27,7 @@ from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import LEGACY_NET, BundleError, ModelEntry, build_net, load_bundle, save_bundle
 from rgbtrack.models.info import count_parameters, describe
 from rgbtrack.train.augment import AugmentSpec
-from rgbtrack.train.tasks import make_batch
+from rgbtrack.train.tasks import concat_batches, make_batch
 
 log = logging.getLogger(__name__)
 
@@ -93,14 +93,20 @@ def step_rows(n_items: int, batch: int, seed: int, step: int, rank: int, world: 
     return np.sort(rows[rank::world][:batch])
 
 
-def pairs_seen(n_items: int, batch: int, seed: int, steps: int, world: int) -> dict[str, float]:
+def pairs_seen(n_items: int, batch, seed: int, steps: int, world: int) -> dict[str, float]:
     """How much of the cache ``steps`` steps draw (all processes): distinct rows, and the mean number of
-    times each drawn row is seen (a pair seen many times is learnt by heart, not from)."""
+    times each drawn row is seen (a pair seen many times is learnt by heart, not from).
+
+    batch: cache rows per step and process, or a function of the step giving them."""
+    rows_at = batch if callable(batch) else (lambda _: batch)
     seen = np.zeros(n_items, bool)
+    drawn = 0
     for step in range(steps):
-        seen[step_rows(n_items, batch * world, seed, step, 0, 1)] = True  # every process's rows of the step
+        n = rows_at(step) * world
+        seen[step_rows(n_items, n, seed, step, 0, 1)] = True  # every process's rows of the step
+        drawn += n
     distinct = int(seen.sum())
-    return {"distinct_pairs_seen": distinct, "uses_per_pair": steps * batch * world / max(distinct, 1)}
+    return {"distinct_pairs_seen": distinct, "uses_per_pair": drawn / max(distinct, 1)}
 
 
 class Trainer:
@@ -114,12 +120,13 @@ class Trainer:
         val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
         init: a bundle or run folder whose weights a new run starts from (a resumed run keeps its own).
+        pool: an UnrollPool (refiner): pairs at the poses the current weights reach join the batches.
     """
 
     def __init__(self, task, net: dict, cache: dict[str, np.ndarray], run_dir: Path, loop: LoopSettings,
                  hw: Hardware, augment: AugmentSpec | None, seed: int, val=None, provenance: dict | None = None,
-                 progress: bool = True, init: str | Path | None = None):
-        self.task, self.net_args, self.cache, self.init = task, dict(net), cache, init
+                 progress: bool = True, init: str | Path | None = None, pool=None):
+        self.task, self.net_args, self.cache, self.init, self.pool = task, dict(net), cache, init, pool
         self.run_dir, self.loop, self.hw, self.augment, self.seed = Path(run_dir), loop, hw, augment, seed
         self.val, self.provenance, self.progress = val, dict(provenance or {}), progress
         self.rank, self.world = 0, 1
@@ -153,6 +160,7 @@ class Trainer:
             "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(),
             "scaler": self.scaler.state_dict(), "best": self.best, "last_val": self.last_val,
             "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+            "pool": None if self.pool is None else self.pool.state(),
         }
 
     def save_checkpoint(self, best: bool = False) -> None:
@@ -184,6 +192,8 @@ class Trainer:
         self.sched.load_state_dict(st["scheduler"])
         self.scaler.load_state_dict(st["scaler"])
         self.step, self.best, self.last_val = st["step"], st["best"], st["last_val"]
+        if self.pool is not None:
+            self.pool.load_state(st.get("pool"))
         torch.set_rng_state(st["rng"]["torch"])
         np.random.set_state(st["rng"]["numpy"])
         random.setstate(st["rng"]["python"])
@@ -211,10 +221,18 @@ class Trainer:
         return torch.autocast(self.device.type, dtype=dtype)
 
     def batch_at(self, step: int):
-        """This process's batch of ``step``: seeded rows of the cache, augmented with seeded draws."""
-        rows = step_rows(len(self.cache["rgb_A"]), self.items_per_step, self.seed, step, self.rank, self.world)
+        """This process's batch of ``step``: seeded rows of the cache (and of the pool, once it has pairs),
+        augmented with seeded draws."""
+        n_pool = self.pool_items_at(step)
+        rows = step_rows(len(self.cache["rgb_A"]), self.items_per_step - n_pool, self.seed, step, self.rank,
+                         self.world)
         g = _step_generator(self.seed, step, self.rank)
-        return make_batch(self.cache, rows, self.task.inputs, self.augment, g, self.device)
+        batch = make_batch(self.cache, rows, self.task.inputs, self.augment, g, self.device)
+        if n_pool:
+            later = make_batch(self.pool.arrays, self.pool.rows(n_pool, self.seed, step, self.rank),
+                               self.task.inputs, self.augment, g, self.device)
+            batch = concat_batches(batch, later)
+        return batch
 
     def optimize(self, batch) -> dict[str, float]:
         """One forward, backward and optimiser step on a batch already in memory."""
@@ -232,11 +250,16 @@ class Trainer:
         return {"loss": float(loss.detach()), "grad_norm": float(gnorm), **{k: float(v) for k, v in parts.items()}}
 
     def train_step(self) -> dict[str, float]:
+        if self.pool is not None and self.pool.due(self.step):
+            self.pool.refresh(self.model, self.cache, self.step, self.seed + 7 * self.rank, self.device)
         batch = self.batch_at(self.step)
         logs = self.optimize(batch)
         self.step += 1
         self._last_batch = batch
         return logs
+
+    def pool_items_at(self, step: int) -> int:
+        return 0 if self.pool is None else self.pool.items_at(step, self.items_per_step)
 
     @property
     def items_per_step(self) -> int:
@@ -335,7 +358,9 @@ class Trainer:
         state = (torch.load(best_path, map_location="cpu", weights_only=False)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
-                **pairs_seen(len(self.cache["rgb_A"]), self.items_per_step, self.seed, self.step, self.world),
+                **pairs_seen(len(self.cache["rgb_A"]), lambda s: self.items_per_step - self.pool_items_at(s), self.seed,
+                             self.step, self.world),
+                **({} if self.pool is None else self.pool.provenance(self.step, self.items_per_step)),
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
                            provenance=_plain(prov))

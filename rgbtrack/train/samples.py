@@ -188,9 +188,15 @@ def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: Cache
 
     Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset). mask_B
     (L, S, S) bool is the instance's visible mask cropped as rgb_B: what a background swap keeps."""
+    T_gt = objects[inst.obj_id].to_centred(frame.gts[inst.gt_id].T_cam_obj)
+    return render_item_at(renderer, objects, frame, inst, spec, sample_hypotheses(T_gt, rng, spec.hypotheses))
+
+
+def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec,
+                   T_hyp: np.ndarray) -> dict[str, np.ndarray]:
+    """The cache row of an instance at given hypotheses T_hyp (L, 4, 4) of the centred mesh (see render_item)."""
     obj = objects[inst.obj_id]
     T_gt = obj.to_centred(frame.gts[inst.gt_id].T_cam_obj)
-    T_hyp = sample_hypotheses(T_gt, rng, spec.hypotheses)
     depth = frame.depth if spec.with_depth else None
     pairs = crop_pairs(renderer, objects.index(inst.obj_id), frame.rgb, depth, frame.camera.K, T_hyp, obj.radius,
                        spec.crop_ratio, spec.crop_size)

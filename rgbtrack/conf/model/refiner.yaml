@@ -29,3 +29,11 @@ hypotheses:
   trans_std: [0.01, 0.01, 0.05]
   rot_std_deg: 15.0         # per Euler angle
 val_iterations: 3
+unroll:                     # train on the poses the network itself reaches (rgbtrack/train/unroll.py); measured
+                            # worse than off on the box (docs/training.md)
+  iterations: 1             # k: pairs after 1..k-1 steps of the current weights join the batches; 1 = off
+  start_step: 500           # first refresh
+  refresh_every: 50         # steps between refreshes
+  refresh_items: 64         # cache rows refined and re-rendered per refresh (they replace the pool's oldest)
+  pool_items: 512
+  batch_share: 0.5          # of each batch's items drawn from the pool
