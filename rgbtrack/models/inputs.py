@@ -25,8 +25,9 @@ def _xyz_and_valid(depth, K_crop, t_center, radius, min_depth):
         indexing="ij",
     )
     uv = torch.stack([cols, rows], -1).reshape(-1, 2)  # crop pixel (row i, col j) sits at (u, v) = (j, i)
-    xyz = backproject(uv, depth.reshape(n, -1), K_crop) - t_center[:, None]
-    xyz = xyz.transpose(1, 2).reshape(n, 3, h, w) / radius
+    # the rays at depth 1, channels first, then scaled by depth: one layout change on the rays, not on xyz
+    rays = backproject(uv, torch.ones(h * w, device=device), K_crop).transpose(1, 2).reshape(n, 3, h, w)
+    xyz = (rays * depth[:, None] - t_center[:, :, None, None]) / radius
     # Comparisons with NaN are False, so NaN or infinite depth counts as missing too.
     valid = (depth >= min_depth) & (xyz.abs() < 2).all(1)
     return torch.where(valid[:, None], xyz, torch.zeros((), device=device)), valid

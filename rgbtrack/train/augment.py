@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import cv2
 import kornia
 import numpy as np
 import torch
@@ -188,17 +189,29 @@ def augment_rgb(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator,
     std = _uniform(n, 0.0, spec.noise_std, g)
     shot = torch.rand(n, generator=g) < spec.p_shot_noise
     k_shot = _uniform(n, 0.0, spec.shot_noise, g)
-    z = torch.randn(out.shape, generator=g)
+    # the normal draws of the noisy items only, from a generator seeded by one draw of g (whatever is picked)
+    noise_seed = int(torch.randint(2**62, (1,), generator=g))
     if (noise | shot).any():
         sel = (noise | shot).nonzero()[:, 0]
+        z = torch.randn((len(sel), *out.shape[1:]), generator=torch.Generator().manual_seed(noise_seed))
         var_g = torch.where(noise[sel], std[sel], 0.0).square().view(-1, 1, 1, 1)
         var_s = torch.where(shot[sel], k_shot[sel], 0.0).square().view(-1, 1, 1, 1)
         x = out[sel]
-        out[sel] = x + z[sel] * (var_g + var_s * x.clamp(min=0.0)).sqrt()
+        out[sel] = x + z * (var_g + var_s * x.clamp(min=0.0)).sqrt()
     out = out.clamp(0.0, 1.0)
 
     jpeg = torch.rand(n, generator=g) < spec.p_jpeg
     quality = _uniform(n, *spec.jpeg_quality, g)
-    if jpeg.any():
-        out[jpeg] = kornia.enhance.jpeg_codec_differentiable(out[jpeg], quality[jpeg]).clamp(0.0, 1.0)
+    for i in jpeg.nonzero()[:, 0].tolist():
+        out[i] = jpeg_roundtrip(out[i], int(round(float(quality[i]))))
     return out
+
+
+def jpeg_roundtrip(img: torch.Tensor, quality: int) -> torch.Tensor:
+    """img (3, S, S) RGB float in [0, 1] through OpenCV's JPEG codec at ``quality`` (a real codec, and 8x
+    faster here than kornia's differentiable one, which training does not need) -> (3, S, S) float."""
+    bgr = (img.flip(0).permute(1, 2, 0) * 255.0).round().to(torch.uint8).numpy()
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("OpenCV could not JPEG-encode an augmented crop")
+    return torch.from_numpy(cv2.imdecode(buf, cv2.IMREAD_COLOR)).permute(2, 0, 1).flip(0).float() / 255.0
