@@ -60,7 +60,7 @@ augment:               # the observed crop only (rgbtrack/train/augment.py), in 
   noise_std: 0.03
   p_shot_noise: 0.3     # signal-dependent, std up to shot_noise * sqrt(intensity)
   shot_noise: 0.05
-  p_jpeg: 0.3           # JPEG artefacts (kornia's differentiable codec)
+  p_jpeg: 0.3           # JPEG artefacts (OpenCV's codec)
   jpeg_quality: [30, 95]
 
 hydra:
