@@ -52,17 +52,7 @@ def sinusoidal_embedding_2d(h, w, dim, device=None, dtype=torch.float32):
 
 
 POSITIONS = ("1d", "2d")
-FUSIONS = ("late", "early", "correlation")
-CORRELATION_RADIUS = 4  # displacements of -4..4 feature pixels (1/4 resolution: +-16 px of a crop) each way
-
-
-def local_correlation(a: torch.Tensor, b: torch.Tensor, radius: int) -> torch.Tensor:
-    """FlowNetC's correlation layer: for every pixel of a and each displacement d in [-radius, radius]^2, the
-    channel mean of a(x) * b(x + d) (zero outside b). a, b: (N, C, H, W) -> (N, (2 radius + 1)^2, H, W)."""
-    h, w = a.shape[-2:]
-    bp = nn.functional.pad(b, (radius, radius, radius, radius))
-    side = 2 * radius + 1
-    return torch.stack([(a * bp[..., i : i + h, j : j + w]).mean(1) for i in range(side) for j in range(side)], 1)
+FUSIONS = ("late", "early")
 
 
 class ResBlock(nn.Module):
@@ -88,9 +78,7 @@ class PairEncoder(nn.Module):
     BatchNorm sees both), are concatenated on channels at 1/4 resolution and go through a joint stage.
     "early" (CosyPose / MegaPose): A and B are concatenated on channels at the input, so the first layers
     compare the two crops pixel by pixel; its first stage has twice the channels and the same output
-    width, about twice its cost. "correlation": late fusion plus FlowNetC's local correlation of the two
-    crops' features at 1/4 resolution (``local_correlation``), so the joint stage sees how far each part of
-    the render has to move to match the observation instead of having to learn that comparison. Tokens carry a fixed sinusoidal positional code: over the row-major token
+    width, about twice its cost. Tokens carry a fixed sinusoidal positional code: over the row-major token
     index ("1d", FoundationPose's) or over row and column ("2d").
     """
 
@@ -112,8 +100,6 @@ class PairEncoder(nn.Module):
             ResBlock(k * c2),
             ResBlock(k * c2),
         )
-        if fusion == "correlation":  # features and their correlation back to the joint stage's width
-            self.fuse = _conv_bn_relu(2 * c2 + (2 * CORRELATION_RADIUS + 1) ** 2, 2 * c2, 1, 1)
         self.encode_pair = nn.Sequential(
             ResBlock(2 * c2),
             ResBlock(2 * c2),
@@ -147,11 +133,7 @@ class PairEncoder(nn.Module):
             x = self.encode_single(torch.cat([A, B], 1))
         else:
             x = self.encode_single(torch.cat([A, B], 0))
-            if self.fusion == "correlation":
-                corr = local_correlation(x[:n], x[n:], CORRELATION_RADIUS)
-                x = self.fuse(torch.cat([x[:n], x[n:], corr], 1))
-            else:
-                x = torch.cat([x[:n], x[n:]], 1)
+            x = torch.cat([x[:n], x[n:]], 1)
         x = self.encode_pair(x)
         tokens = x.flatten(2).transpose(1, 2)
         return tokens + self._positions(x.shape[-2], x.shape[-1], tokens)

@@ -66,20 +66,6 @@ def test_early_fusion_compares_the_crops_from_the_first_layer():
         RefineNet(width=0.25, fusion="middle")
 
 
-def test_local_correlation_peaks_at_the_shift_between_the_feature_maps():
-    from rgbtrack.models.trunk import local_correlation
-
-    a = torch.rand(2, 8, 12, 12)
-    b = torch.roll(a, shifts=(2, -1), dims=(2, 3))  # b(x + d) = a(x) for d = (+2 rows, -1 column)
-    corr = local_correlation(a, b, 3)
-    assert corr.shape == (2, 49, 12, 12)
-    best = corr[..., 4:8, 4:8].mean((2, 3)).argmax(1)  # away from the zero padding
-    assert best.tolist() == [(2 + 3) * 7 + (-1 + 3)] * 2
-    net = RefineNet(width=0.25, fusion="correlation").eval()
-    A, B = _pair(2, 64)
-    assert net.encoder(A, B).shape == (2, 64, net.encoder.dim)
-
-
 def test_scorenet_output_shape_and_group_check():
     net = ScoreNet(width=0.25)
     assert net(*_pair(6, 64), group_size=3).shape == (2, 3)
