@@ -105,3 +105,30 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
     assert "corrupt or truncated bundle" in _error(broken_seq, tmp_path, f"bundle={bad}")
     assert "mode=depth needs depth" in _error(broken_seq, tmp_path, "mode=depth")
+
+
+@pytest.mark.slow
+def test_sensitivity_probe_perturbs_only_frame_0_and_reports_where_runs_part(box_data, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from rgbtrack.data.io import read_image
+    from tests.conftest import REPO
+
+    seq = box_data / "sequences" / "000000"
+    out = tmp_path / "sens"
+    proc = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}", f"bundle={SHIPPED_BUNDLE}",
+                           "n=1", f"out={out}"], capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    copy = out / "seqs" / "1" / seq.name
+    rgbs = sorted((seq / "rgb").glob("*.png"))
+    diff = np.abs(read_image(copy / "rgb" / rgbs[0].name).astype(int) - read_image(rgbs[0]).astype(int))
+    assert diff.max() == 1 and diff.mean() > 0.3  # each pixel moved by a draw from {-1, 0, 1}, clipped to 0..255
+    assert all((copy / "rgb" / p.name).read_bytes() == p.read_bytes() for p in rgbs[1:])
+    runs = json.loads((out / "sensitivity.json").read_text())
+    assert [r["run"] for r in runs] == [0, 1] and all(0.0 <= r["adds_auc"] <= 1.0 for r in runs)
+    assert {"parts_at", "diverges_at", "max_gap_mm"} <= set(runs[1]) and "ADD-S AUC spread" in proc.stdout
+    bad = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}"], capture_output=True,
+                         text=True, cwd=REPO)
+    assert bad.returncode != 0 and "bundle= is required" in bad.stderr and "Traceback" not in bad.stderr
