@@ -160,7 +160,8 @@ def run(cfg: DictConfig) -> dict:
         dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
-    def make():
+
+    def make():  # a renderer of the cache's kind: for validation and the unrolled pool
         r = make_renderer(spec.renderer, **dict(spec.renderer_args))
         r.set_meshes(objects.meshes)
         return r
