@@ -13,6 +13,7 @@ The last line is ``ratio X`` (cached step / raw step; goal <= 1.15: data prepara
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -25,7 +26,6 @@ from rgbtrack.cli import compose
 from rgbtrack.config import build, value
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
-from rgbtrack.render import make_renderer
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.build import cache_spec, task_from_config, unroll_spec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
@@ -33,6 +33,7 @@ from rgbtrack.train.samples import (
     CacheSpec,
     build_cache,
     cache_nbytes,
+    cache_renderer,
     check_data_dir,
     list_instances,
     load_cache,
@@ -49,8 +50,7 @@ def _live_step_seconds(trainer: Trainer, data: Path, spec: CacheSpec, steps: int
     instances = list_instances(ds, list(spec.scene_ids), None if spec.obj_ids is None else list(spec.obj_ids),
                                spec.min_visib)
     objects = load_dataset_objects(data)
-    renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))  # as build_cache makes it
-    renderer.set_meshes(objects.meshes)
+    renderer = cache_renderer(spec, objects)  # as build_cache makes it
     rng = np.random.default_rng(0)
     n = trainer.items_per_step
     t0 = time.perf_counter()
@@ -92,12 +92,7 @@ def main(argv: list[str]) -> None:
     unroll = unroll_spec(cfg)
     pool = None
     if unroll.active:
-        def renderer():
-            r = make_renderer(spec.renderer, **dict(spec.renderer_args))
-            r.set_meshes(objects.meshes)
-            return r
-
-        pool = UnrollPool(unroll, data, objects, spec, renderer, task.inputs)
+        pool = UnrollPool(unroll, data, objects, spec, functools.partial(cache_renderer, spec, objects), task.inputs)
     trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, value(cfg, "seed", int), progress=False,
                       pool=pool)
     if pool is not None:  # the timed steps start at the first refresh (the warm-up makes the pool's renderer)

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from pathlib import Path
@@ -19,7 +20,7 @@ from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
 from rgbtrack.models.bundle import LEGACY_NET
-from rgbtrack.render import check_backend, make_renderer
+from rgbtrack.render import check_backend
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
 from rgbtrack.train.losses import LOSS_KINDS, LOSS_NORMS
@@ -29,6 +30,7 @@ from rgbtrack.train.samples import (
     HypothesisSpec,
     build_cache,
     cache_nbytes,
+    cache_renderer,
     check_data_dir,
     list_instances,
     load_cache,
@@ -160,11 +162,7 @@ def run(cfg: DictConfig) -> dict:
         dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
-
-    def make():  # a renderer of the cache's kind: for validation and the unrolled pool
-        r = make_renderer(spec.renderer, **dict(spec.renderer_args))
-        r.set_meshes(objects.meshes)
-        return r
+    make = functools.partial(cache_renderer, spec, objects)  # for validation and the unrolled pool
 
     val = None
     if lead:

@@ -216,14 +216,22 @@ def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: Ca
     }
 
 
+def cache_renderer(spec: CacheSpec, objects: ObjectSet):
+    """A renderer of the cache's backend holding ``objects.meshes``: what the cache's crops, validation and the
+    unrolled pool are drawn with."""
+    from rgbtrack.render import make_renderer
+
+    renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))
+    renderer.set_meshes(objects.meshes)
+    return renderer
+
+
 def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
     """Render the cache of ``spec`` under ``data_dir/rgbtrack_cache/<hash>`` unless it is complete; returns it.
 
     Each chunk of instances is one .npz written atomically and seeded by (seed, chunk), so a rerun after
     an interruption renders only the missing chunks and gives the same bytes.
     """
-    from rgbtrack.render import make_renderer
-
     out = data_dir / CACHE_DIR / spec.key()
     meta_path = out / "meta.json"
     if meta_path.is_file():
@@ -235,8 +243,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
     if not instances:
         raise TrainDataError(f"{data_dir}: no instance of objects {spec.obj_ids} with visib_fract >= {spec.min_visib}")
     objects = load_dataset_objects(data_dir)
-    renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))
-    renderer.set_meshes(objects.meshes)
+    renderer = cache_renderer(spec, objects)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)
     todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]

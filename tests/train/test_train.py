@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -19,10 +20,9 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
-from rgbtrack.render import make_renderer
 from rgbtrack.train.build import cache_spec, task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
-from rgbtrack.train.samples import load_cache, split_scenes
+from rgbtrack.train.samples import cache_renderer, load_cache, split_scenes
 from rgbtrack.train.tasks import make_batch
 from rgbtrack.train.unroll import UnrollPool, UnrollSpec
 from tests.conftest import REPO, compose_config, run_cli
@@ -121,13 +121,8 @@ def _trainer(tiny_data, run_dir, steps, with_depth=False, unroll=None, **loop):
         train_scenes, _ = split_scenes(BopDataset(tiny_data).scene_ids(), cfg.cache.val_fraction)
         spec = cache_spec(cfg, task, hyp, train_scenes, objects)
         assert spec.key() == cache_dir.name
-
-        def renderer():
-            r = make_renderer(spec.renderer, **dict(spec.renderer_args))
-            r.set_meshes(objects.meshes)
-            return r
-
-        pool = UnrollPool(UnrollSpec(**unroll), tiny_data, objects, spec, renderer, task.inputs)
+        make = functools.partial(cache_renderer, spec, objects)
+        pool = UnrollPool(UnrollSpec(**unroll), tiny_data, objects, spec, make, task.inputs)
     return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
                    progress=False, pool=pool)
 
