@@ -12,12 +12,12 @@ distribution, so that bundles trained otherwise compare on the same start.
 The trained refiner's results are also given in quartiles of the true distance.
 Scorer groups: how often the top of a group of hypotheses drawn as in training is the positive.
 Scorer on the grid: for each held-out instance, the 252 grid rotations at a translation guess (the visible mask's box
-centre back-projected at the true depth, which registration's depth search stands in for) are refined, then
-scored; the top pick is right when within 15 deg of ground truth (symmetry-aware). "oracle" is the best
-refined hypothesis, what a perfect scorer would pick.
+centre back-projected at the depth registration estimates with that scorer, or with grid_depth=true at the true
+depth) are refined, then scored; the top pick is right when within 15 deg of ground truth (symmetry-aware).
+"oracle" is the best refined hypothesis, what a perfect scorer would pick.
 
     python scripts/train_results.py bundle=runs/box.pt data=data/box [n_refine=100] [n_score=40]
-        [iterations=3] [register_iterations=2] [n_heldout=200] [heldout=DIR]
+        [iterations=3] [register_iterations=2] [grid_depth=registered|true] [n_heldout=200] [heldout=DIR]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [start=bundle|gaussian|uniform]
         [out=FILE.json]
 """
@@ -49,6 +49,8 @@ from rgbtrack.eval.heldout import (
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
+from rgbtrack.infer.estimator import Observation, PoseEstimator
+from rgbtrack.infer.register import Registrar
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
@@ -58,8 +60,8 @@ from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, po
 
 
 def _args(argv: list[str]) -> dict:
-    args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2", "out": "",
-            "start": "bundle",
+    args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
+            "grid_depth": "registered", "out": "", "start": "bundle",
             "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": ""}
     for a in argv:
         k, _, v = a.partition("=")
@@ -82,23 +84,42 @@ def renderer_from_config(cfg: dict):
 
 
 def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: list[ValFrame], iterations: int,
-                 ok_deg: float = 15.0) -> dict:
+                 objects, grid_depth: str = "registered", ok_deg: float = 15.0) -> dict:
+    """Each scorer's top pick among the 252 grid rotations refined ``iterations`` times at the visible mask's
+    box centre, back-projected at the depth that registration (``Registrar``, its default method, with that
+    scorer) estimates, or at the true depth (grid_depth "true"). "oracle": the best refined hypothesis
+    (at the trained scorer's registered depth)."""
+    if grid_depth not in ("registered", "true"):
+        raise RgbtrackError(f"grid_depth={grid_depth}: use registered or true")
     R_grid = rotation_grid()
+    models = [objects[i] for i in sorted(objects, key=objects.index)]  # in mesh-index order
+    registrars = {name: Registrar(PoseEstimator(refiner, sc, models)) for name, sc in scorers.items()}
     picks = {name: [] for name in [*scorers, "oracle"]}
+    dz = {name: [] for name in scorers}
     t0 = time.perf_counter()
     for f in frames:
         rows, cols = np.nonzero(f.mask)
         uv = np.array([(cols.min() + cols.max()) / 2.0, (rows.min() + rows.max()) / 2.0])
-        t_guess = backproject(uv[None], np.array([f.T_gt[2, 3]]), f.K)[0]
-        grid = make_T(R_grid, np.broadcast_to(t_guess, (len(R_grid), 3)))
-        T = refiner.refine([f.target(grid)], iterations)[0]
-        rot = np.array([pose_errors(Ti, f)[1] for Ti in T])
-        picks["oracle"].append(rot.min())
         for name, sc in scorers.items():
-            picks[name].append(rot[int(np.argmax(sc.score(f.target(T))))])
+            if grid_depth == "true":
+                z = f.T_gt[2, 3]
+            else:
+                obs = Observation(f.rgb, f.K, f.mask, source="held-out frame")
+                z = registrars[name](obs, f.mesh_id).T_cam_obj[2, 3]
+            dz[name].append(abs(z - f.T_gt[2, 3]) * 1000.0)
+            t_guess = backproject(uv[None], np.array([z]), f.K)[0]
+            T = refiner.refine([f.target(make_T(R_grid, np.broadcast_to(t_guess, (len(R_grid), 3))), depth=False)],
+                               iterations)[0]
+            rot = np.array([pose_errors(Ti, f)[1] for Ti in T])
+            picks[name].append(rot[int(np.argmax(sc.score(f.target(T, depth=False))))])
+            if name == "trained":
+                picks["oracle"].append(rot.min())
     sec = (time.perf_counter() - t0) / len(frames)
-    return {name: {"within_15deg": float(np.mean(np.array(v) < ok_deg)), "median_rot_deg": float(np.median(v))}
-            for name, v in picks.items()} | {"seconds_per_case": round(sec, 2)}
+    out = {name: {"within_15deg": float(np.mean(np.array(v) < ok_deg)), "median_rot_deg": float(np.median(v))}
+           for name, v in picks.items()}
+    for name, v in dz.items():
+        out[name]["median_depth_error_mm"] = float(np.median(v))
+    return out | {"grid_depth": grid_depth, "seconds_per_case": round(sec, 2)}
 
 
 def by_distance(poses: np.ndarray, errs: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
@@ -150,7 +171,8 @@ def evaluate_set(data: Path, scenes: list[int] | None, nets: dict, entries: dict
     if frames:
         refiner = PoseRefiner(nets["refiner"]["trained"], renderer, er.inputs)
         scorers = {k: PoseScorer(m, renderer, es.inputs) for k, m in nets["scorer"].items()}
-        result["scorer_grid"] = scorer_table(refiner, scorers, frames, int(args["register_iterations"]))
+        result["scorer_grid"] = scorer_table(refiner, scorers, frames, int(args["register_iterations"]), objects,
+                                             args["grid_depth"])
     return result
 
 
@@ -214,7 +236,8 @@ def main(argv: list[str]) -> None:
         ref_task.hypotheses = hypotheses_from_config(node)
     elif args["start"] != "bundle":
         raise RgbtrackError(f"start={args['start']}: use bundle (as the bundle trained) or one of {DISTRIBUTIONS}")
-    sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]))
+    # a scorer of grid groups validates on groups the bundle's own refiner refines
+    sco_task, _, _ = task_from_config(OmegaConf.create(es.provenance["config"]), refiner=er)
     sets = {k: evaluate_set(path, scenes, nets, entries, (ref_task, sco_task), renderer, args)
             for k, (path, scenes, _) in folders.items()}
     headers = {k: h for k, (_, _, h) in folders.items()}

@@ -19,7 +19,7 @@ from rgbtrack.config import build, plain, value
 from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
-from rgbtrack.models.bundle import LEGACY_NET
+from rgbtrack.models.bundle import LEGACY_NET, BundleError, load_bundle, weights_digest
 from rgbtrack.render import check_backend
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
@@ -67,11 +67,12 @@ def loss_points(objects, n: int = LOSS_POINTS) -> dict[int, np.ndarray]:
     return out
 
 
-def task_from_config(cfg: DictConfig, objects=None):
+def task_from_config(cfg: DictConfig, objects=None, refiner=None):
     """The task (refiner or scorer), its network arguments and its hypothesis spec.
 
     objects (an ObjectSet): the training objects, which the refiner's point-matching loss needs; evaluations
-    that only validate leave it out."""
+    that only validate leave it out. refiner: the ModelEntry that refines a scorer's grid hypotheses
+    (``hypothesis_refiner``; evaluations pass the bundle's own)."""
     m = cfg.model
     hyp = hypotheses_from_config(m.hypotheses)
     inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
@@ -98,7 +99,7 @@ def task_from_config(cfg: DictConfig, objects=None):
                            value(m, "val_iterations", int), norm, kind,
                            loss_points(objects) if objects is not None and kind == "points" else None)
     elif m.kind == "scorer":
-        task = ScorerTask(inputs, value(m, "margin", float), hyp)
+        task = ScorerTask(inputs, value(m, "margin", float), hyp, refiner)
     else:
         raise ConfigError(f"model.kind: unknown model kind {m.kind!r} (use model=refiner or model=scorer)")
     return task, net, hyp
@@ -112,7 +113,22 @@ def unroll_spec(cfg: DictConfig) -> UnrollSpec:
     return build(UnrollSpec, node, where="model.unroll")
 
 
-def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int], objects) -> CacheSpec:
+def hypothesis_refiner(cfg: DictConfig, hyp: HypothesisSpec):
+    """The refiner entry (``load_bundle``) that refines the scorer's grid hypotheses: ``model.refiner``, a bundle
+    or run folder; None for other sources. A one-line error when it is needed and missing."""
+    if hyp.source != "grid":
+        return None
+    path = cfg.model.get("refiner")
+    if not path:
+        raise ConfigError("model.hypotheses.source=grid needs model.refiner=BUNDLE_OR_RUNDIR (a trained refiner)")
+    try:
+        return load_bundle(path, require=("refiner",))["refiner"]
+    except BundleError as e:
+        raise ConfigError(f"model.refiner: {e}") from None
+
+
+def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int], objects,
+               refiner=None) -> CacheSpec:
     """What the training cache of this config holds (the renderer and the meshes too: another backend, or the
     BOP models' vertex colours where the textured originals moved, draw other crops)."""
     obj_ids = None if cfg.obj_ids is None else tuple(int(i) for i in cfg.obj_ids)
@@ -123,7 +139,8 @@ def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int],
                      crop_ratio=task.inputs["crop_ratio"], hypotheses=hyp, seed=value(cfg, "seed", int),
                      renderer=str(cfg.renderer.backend),
                      renderer_args=tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(args.items())),
-                     with_depth=task.inputs["depth_input"], meshes=objects.fingerprint())
+                     with_depth=task.inputs["depth_input"], meshes=objects.fingerprint(),
+                     refiner=weights_digest(refiner.state_dict) if refiner is not None else "")
 
 
 def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, train_scenes: list[int],
@@ -149,15 +166,16 @@ def run(cfg: DictConfig) -> dict:
     data = Path(cfg.data)
     ds = check_data_dir(data)
     objects = load_dataset_objects(data)
-    task, net, hyp = task_from_config(cfg, objects)
+    hyp_refiner = hypothesis_refiner(cfg, hypotheses_from_config(cfg.model.hypotheses))
+    task, net, hyp = task_from_config(cfg, objects, hyp_refiner)
     unroll = unroll_spec(cfg)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
-    spec = cache_spec(cfg, task, hyp, train_scenes, objects)
+    spec = cache_spec(cfg, task, hyp, train_scenes, objects, hyp_refiner)
     lead = not dist.is_initialized() or dist.get_rank() == 0
     t0 = time.perf_counter()
     cache_dir = data / CACHE_DIR / spec.key()
     if lead:
-        build_cache(data, spec, progress=bool(cfg.progress))
+        build_cache(data, spec, progress=bool(cfg.progress), refiner=hyp_refiner)
     if dist.is_initialized():
         dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)

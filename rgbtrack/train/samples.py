@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +21,14 @@ from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
 from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
+from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.crop import box_3d, crop_window, warp_to_crop
+from rgbtrack.geometry.masks import mask_box
+from rgbtrack.geometry.rotations import rotation_grid
+from rgbtrack.geometry.se3 import make_T
+from rgbtrack.models.bundle import weights_digest
 from rgbtrack.models.crops import crop_pairs
+from rgbtrack.models.predictors import CropTarget, PoseRefiner
 from rgbtrack.train.perturb import (
     closest_symmetric,
     perturb_poses,
@@ -34,7 +40,8 @@ from rgbtrack.train.perturb import (
 CACHE_DIR = "rgbtrack_cache"
 # 2: targets in the centred mesh frame, symmetries in metres, the renderer in the key
 # 3: mask_B, the observed instance's visible mask in each crop (background swap at training time)
-CACHE_VERSION = 3
+# 4: scorer groups from the refined grid (HypothesisSpec.source), labels that may count translation
+CACHE_VERSION = 4
 
 
 class TrainDataError(RgbtrackError):
@@ -52,6 +59,7 @@ class Instance:
 
 
 DISTRIBUTIONS = ("uniform", "gaussian")
+SOURCES = ("random", "grid")
 
 
 @dataclass(frozen=True)
@@ -63,9 +71,13 @@ class HypothesisSpec:
     draws its start poses the same way. "uniform" (the earlier recipe) perturbs by up to trans_max and
     rot_max_deg; with probability trans_scale_p the translation bound is first scaled by u ~ U(0, 1), so
     that many pairs are nearly aligned. A scorer
-    item is a group: n_pos positives within pos_rot_max_deg (< positive_deg), n_near negatives
-    between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond that; all share
-    the translation noise trans_max, so rotation is what tells them apart.
+    item is a group. With ``source`` "random": n_pos positives within pos_rot_max_deg (< positive_deg),
+    n_near negatives between positive_deg * 1.5 and near_rot_max_deg, the rest at any rotation beyond
+    that; all share the translation noise trans_max, so rotation is what tells them apart. With "grid"
+    (the groups registration scores, ``grid_hypotheses``): grid rotations at the mask centre at a trial
+    depth (the truth's times exp(N(0, depth_std))), refined refine_iterations times by a trained refiner.
+    A hypothesis is positive within positive_deg (symmetry-aware) and, where pos_trans_frac is set,
+    within pos_trans_frac x the object's diameter of the true translation.
 
     Every value comes from the model's YAML (``model.hypotheses`` of conf/model/refiner.yaml or scorer.yaml,
     built with ``rgbtrack.config.build``); a field left None does not apply to that kind of item.
@@ -83,11 +95,21 @@ class HypothesisSpec:
     pos_rot_max_deg: float | None = None
     near_rot_max_deg: float | None = None
     positive_deg: float | None = None
+    source: str = "random"
+    depth_std: float | None = None
+    refine_iterations: int | None = None
+    pos_trans_frac: float | None = None
 
     def __post_init__(self):
         if self.distribution not in DISTRIBUTIONS:
             raise ValueError(f"distribution must be one of {list(DISTRIBUTIONS)}, got {self.distribution!r}")
-        if self.group_size != 1:
+        if self.source not in SOURCES:
+            raise ValueError(f"source must be one of {list(SOURCES)}, got {self.source!r}")
+        if self.source == "grid" and self.group_size == 1:
+            raise ValueError("source grid makes scorer groups: group_size must be > 1")
+        if self.source == "grid":
+            need = ("n_pos", "n_near", "positive_deg", "depth_std", "refine_iterations")
+        elif self.group_size != 1:
             need = ("trans_max", "n_pos", "n_near", "pos_rot_max_deg", "near_rot_max_deg", "positive_deg")
         elif self.distribution == "gaussian":
             need = ("trans_std", "rot_std_deg")
@@ -119,6 +141,43 @@ def sample_hypotheses(T_gt: np.ndarray, rng: np.random.Generator, spec: Hypothes
     T[:, :3, :3] = R @ T[:, :3, :3]
     T[:, :3, 3] += rng.uniform(-1.0, 1.0, size=(spec.group_size, 3)) * np.asarray(spec.trans_max)
     return T[rng.permutation(spec.group_size)]
+
+
+def grid_hypotheses(T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                    rng: np.random.Generator, spec: HypothesisSpec, refine) -> np.ndarray:
+    """(group_size, 4, 4) hypotheses as registration makes them, in random order.
+
+    Grid rotations (``rotation_grid``) at the centre of the visible mask (H, W) back-projected at a trial
+    depth, the truth's T_gt (4, 4) z times exp(N(0, depth_std)); then ``refine`` ((N, 4, 4) -> (N, 4, 4),
+    the trained refiner's refine_iterations steps). The n_pos + n_near grid rotations nearest the truth
+    (symmetry-aware; after refinement the positives and the hard negatives) are always in the group, the
+    rest are drawn from the others.
+    """
+    R = rotation_grid()
+    n_near = spec.n_pos + spec.n_near
+    if not 0 < n_near <= spec.group_size <= len(R):
+        raise ValueError(f"grid groups need 0 < n_pos + n_near <= group_size <= {len(R)}")
+    order = np.argsort(symmetric_rotation_error(R, T_gt[:3, :3], symmetries))
+    pick = np.concatenate([order[:n_near], rng.choice(order[n_near:], spec.group_size - n_near, replace=False)])
+    box = mask_box(mask)
+    if box is None:
+        raise ValueError("grid hypotheses need a non-empty visible mask")
+    uv = np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0])
+    z = T_gt[2, 3] * np.exp(rng.normal(0.0, spec.depth_std))
+    t = backproject(uv[None], np.array([z]), K)[0]
+    T = refine(make_T(R[pick], np.broadcast_to(t, (len(pick), 3))))
+    return T[rng.permutation(spec.group_size)]
+
+
+def positives(T_hyp: np.ndarray, T_gt: np.ndarray, symmetries: np.ndarray, diameter: float,
+              spec: HypothesisSpec) -> np.ndarray:
+    """(L,) bool: which hypotheses T_hyp (L, 4, 4) a scorer should rank first (spec's positive_deg and
+    pos_trans_frac); all False for refiner items."""
+    rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], T_gt[:3, :3], symmetries)
+    ok = rot_err < np.deg2rad(spec.positive_deg or 0.0)
+    if spec.pos_trans_frac is not None:
+        ok &= np.linalg.norm(T_hyp[:, :3, 3] - T_gt[:3, 3], axis=1) < spec.pos_trans_frac * diameter
+    return ok
 
 
 # ---- the data folder ---------------------------------------------------------------------------------------
@@ -166,6 +225,7 @@ class CacheSpec:
     with_depth: bool = False
     chunk_instances: int = 256
     meshes: str = ""  # ObjectSet.fingerprint() of the meshes the crops are rendered from
+    refiner: str = ""  # weights_digest of the refiner that refines grid hypotheses (source grid)
 
     def key(self) -> str:
         blob = json.dumps({"v": CACHE_VERSION, **asdict(self)}, sort_keys=True).encode()
@@ -183,13 +243,28 @@ def crop_mask(mask: np.ndarray, K: np.ndarray, T_cam_obj: np.ndarray, radius: fl
     return warp_to_crop(m, torch.as_tensor(A, dtype=torch.float32), (size, size), mode="nearest")[:, 0].numpy() > 0
 
 
-def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec, rng) -> dict[str, np.ndarray]:
+def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec, rng,
+                refiner: PoseRefiner | None = None) -> dict[str, np.ndarray]:
     """One training item (cache row) of an instance: hypotheses drawn, crop pairs rendered and warped.
 
     Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset). mask_B
-    (L, S, S) bool is the instance's visible mask cropped as rgb_B: what a background swap keeps."""
-    T_gt = objects[inst.obj_id].to_centred(frame.gts[inst.gt_id].T_cam_obj)
-    return render_item_at(renderer, objects, frame, inst, spec, sample_hypotheses(T_gt, rng, spec.hypotheses))
+    (L, S, S) bool is the instance's visible mask cropped as rgb_B: what a background swap keeps.
+    refiner: refines the hypotheses of source "grid" (required there)."""
+    obj = objects[inst.obj_id]
+    T_gt = obj.to_centred(frame.gts[inst.gt_id].T_cam_obj)
+    h = spec.hypotheses
+    if h.source == "grid":
+        if refiner is None:
+            raise ValueError("grid hypotheses need a refiner")
+        target = CropTarget(frame.rgb, frame.camera.K, None, objects.index(inst.obj_id), obj.radius, np.eye(4)[None])
+
+        def refine(T):
+            return refiner.refine([replace(target, T_cam_obj=T)], h.refine_iterations)[0]
+
+        T_hyp = grid_hypotheses(T_gt, obj.symmetries, frame.masks_visib[inst.gt_id], frame.camera.K, rng, h, refine)
+    else:
+        T_hyp = sample_hypotheses(T_gt, rng, h)
+    return render_item_at(renderer, objects, frame, inst, spec, T_hyp)
 
 
 def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: CacheSpec,
@@ -200,7 +275,6 @@ def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: Ca
     depth = frame.depth if spec.with_depth else None
     pairs = crop_pairs(renderer, objects.index(inst.obj_id), frame.rgb, depth, frame.camera.K, T_hyp, obj.radius,
                        spec.crop_ratio, spec.crop_size)
-    rot_err = symmetric_rotation_error(T_hyp[:, :3, :3], T_gt[:3, :3], obj.symmetries)
     return {
         "rgb_A": pairs.rgb_A, "depth_A": pairs.depth_A.astype(np.float16),
         "rgb_B": pairs.rgb_B,
@@ -210,8 +284,7 @@ def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: Ca
         "K_crop": pairs.K_crop, "T_hyp": T_hyp.astype(np.float32),
         "T_gt": closest_symmetric(T_gt, T_hyp, obj.symmetries).astype(np.float32),
         "radius": np.float32(obj.radius), "obj_id": np.int32(inst.obj_id),
-        # the scorer's positives; refiner items have no label
-        "label": rot_err < np.deg2rad(spec.hypotheses.positive_deg or 0.0),
+        "label": positives(T_hyp, T_gt, obj.symmetries, obj.diameter, spec.hypotheses),
         "ids": np.array([inst.scene_id, inst.im_id, inst.gt_id], np.int32),
     }
 
@@ -226,11 +299,12 @@ def cache_renderer(spec: CacheSpec, objects: ObjectSet):
     return renderer
 
 
-def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
+def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=None) -> Path:
     """Render the cache of ``spec`` under ``data_dir/rgbtrack_cache/<hash>`` unless it is complete; returns it.
 
     Each chunk of instances is one .npz written atomically and seeded by (seed, chunk), so a rerun after
     an interruption renders only the missing chunks and gives the same bytes.
+    refiner: a ModelEntry (``load_bundle``) whose weights (spec.refiner) refine grid hypotheses.
     """
     out = data_dir / CACHE_DIR / spec.key()
     meta_path = out / "meta.json"
@@ -244,6 +318,11 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
         raise TrainDataError(f"{data_dir}: no instance of objects {spec.obj_ids} with visib_fract >= {spec.min_visib}")
     objects = load_dataset_objects(data_dir)
     renderer = cache_renderer(spec, objects)
+    ref = None
+    if spec.hypotheses.source == "grid":
+        if refiner is None or weights_digest(refiner.state_dict) != spec.refiner:
+            raise ValueError("a cache of grid hypotheses needs the refiner its spec names")
+        ref = PoseRefiner(refiner.build(), renderer, refiner.inputs)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)
     todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
@@ -253,7 +332,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True) -> Path:
         items = []
         for inst in chunks[c]:
             frame = ds.read_frame(inst.scene_id, inst.im_id)
-            items += [render_item(renderer, objects, frame, inst, spec, rng)
+            items += [render_item(renderer, objects, frame, inst, spec, rng, ref)
                       for _ in range(spec.per_instance)]
             bar.update(1)
         arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}

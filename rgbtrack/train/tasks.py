@@ -20,7 +20,7 @@ from rgbtrack.models.refiner import RefineOutput, decoded_rotation, refine_targe
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
 from rgbtrack.train.losses import LOSS_KINDS, pairwise_hinge, point_matching_loss, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
-from rgbtrack.train.samples import HypothesisSpec, Instance, sample_hypotheses
+from rgbtrack.train.samples import HypothesisSpec, Instance, grid_hypotheses, sample_hypotheses
 
 
 @dataclass
@@ -231,14 +231,35 @@ def pose_error_table(poses: np.ndarray, frames: list[ValFrame]) -> np.ndarray:
 
 
 class ScorerTask:
-    """Pairwise hinge within each group; validation: how often the top-scored hypothesis is right."""
+    """Pairwise hinge within each group; validation: how often the top-scored hypothesis is right.
+
+    refiner: the ModelEntry that refines grid hypotheses (``hypotheses.source`` "grid"), in validation too.
+    """
 
     kind = "scorer"
 
-    def __init__(self, inputs: dict, margin: float, hypotheses: HypothesisSpec):
+    def __init__(self, inputs: dict, margin: float, hypotheses: HypothesisSpec, refiner=None):
+        if hypotheses.source == "grid" and refiner is None:
+            raise ValueError("a scorer on grid hypotheses needs the refiner that refines them")
         self.inputs = inputs
         self.margin = margin
         self.hypotheses = hypotheses
+        self.refiner = refiner
+
+    def groups(self, frames: list[ValFrame], renderer, seed: int, device) -> list[np.ndarray]:
+        """The fixed hypothesis group (L, 4, 4) of each validation frame, made as training makes them."""
+        rng = np.random.default_rng([seed, 104729])
+        h = self.hypotheses
+        if h.source != "grid":
+            return [sample_hypotheses(f.T_gt, rng, h) for f in frames]
+        ref = PoseRefiner(self.refiner.build(device), renderer, self.refiner.inputs, device)
+        out = []
+        for f in frames:
+            def refine(T, f=f):
+                return ref.refine([f.target(T, depth=False)], h.refine_iterations)[0]
+
+            out.append(grid_hypotheses(f.T_gt, f.symmetries, f.mask, f.K, rng, h, refine))
+        return out
 
     def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
         logits = model(batch.A, batch.B, group_size=batch.group_size).float()
@@ -249,19 +270,21 @@ class ScorerTask:
         return loss, {"hinge": loss.detach(), "top1_positive": acc.detach()}
 
     def validate(self, model, frames: list[ValFrame], renderer, seed: int, device) -> dict[str, float]:
-        """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth."""
-        rng = np.random.default_rng([seed, 104729])
-        ok_rot, ok_both = [], []
+        """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth; for grid
+        groups also how often a perfect pick would be (``oracle``: any hypothesis within positive_deg)."""
+        ok_rot, ok_both, oracle = [], [], []
         scorer = PoseScorer(model, renderer, self.inputs, device)
-        for f in frames:
-            T = sample_hypotheses(f.T_gt, rng, self.hypotheses)
-            best = T[int(np.argmax(scorer.score(f.target(T))))]
-            _, r, t = pose_errors(best, f)
+        for f, T in zip(frames, self.groups(frames, renderer, seed, device), strict=True):
+            rot = np.array([pose_errors(Ti, f)[1] for Ti in T])
+            i = int(np.argmax(scorer.score(f.target(T))))
+            _, r, t = pose_errors(T[i], f)
             ok_rot.append(r < self.hypotheses.positive_deg)
             ok_both.append(r < self.hypotheses.positive_deg and t < 10.0)
-        chance = self.hypotheses.n_pos / self.hypotheses.group_size
-        return {"top1_within_deg": float(np.mean(ok_rot)), "top1_within_deg_1cm": float(np.mean(ok_both)),
-                "chance": chance}
+            oracle.append(rot.min() < self.hypotheses.positive_deg)
+        out = {"top1_within_deg": float(np.mean(ok_rot)), "top1_within_deg_1cm": float(np.mean(ok_both))}
+        if self.hypotheses.source == "grid":
+            return out | {"oracle": float(np.mean(oracle))}
+        return out | {"chance": self.hypotheses.n_pos / self.hypotheses.group_size}
 
     @staticmethod
     def better(new: dict, old: dict | None) -> bool:

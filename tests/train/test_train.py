@@ -18,8 +18,11 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
-from rgbtrack.models.bundle import build_net, load_bundle
+from rgbtrack.geometry.pose_error import adds
+from rgbtrack.geometry.se3 import rotation_angle
+from rgbtrack.models.bundle import build_net, load_bundle, weights_digest
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
+from rgbtrack.render import make_renderer
 from rgbtrack.train.build import cache_spec, task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
 from rgbtrack.train.samples import cache_renderer, load_cache, split_scenes
@@ -97,6 +100,37 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
         assert ref["trained"]["adds_ratio"] < 0.5 * ref["untrained"]["adds_ratio"], (key, ref)
     bins = res["sets"]["same_pool"]["refiner_by_distance"]
     assert sum(b["cases"] for b in bins) == res["sets"]["same_pool"]["cases"] > 0  # each case in one bin
+
+
+@pytest.mark.slow
+def test_trained_refiner_beats_doing_nothing_on_the_pairs_it_learnt(tiny_runs, tiny_data):
+    """A refiner that returns its input (or moves poses the wrong way) fails: on its own training pairs,
+    re-rendered live as inference renders them, 1 and 3 iterations leave well under 0.8 of the start's
+    ADD-S. (On held-out frames this tiny run does not beat the identity: docs/training.md.)"""
+    entry = load_bundle(tiny_runs["refiner"][0], require=("refiner",))["refiner"]
+    spec = json.loads((tiny_data / "rgbtrack_cache" / entry.provenance["cache"] / "meta.json").read_text())["spec"]
+    cache = load_cache(tiny_data / "rgbtrack_cache" / entry.provenance["cache"])
+    objects = load_dataset_objects(tiny_data)
+    renderer = make_renderer(spec["renderer"], **dict(spec["renderer_args"]))
+    renderer.set_meshes(objects.meshes)
+    ref = PoseRefiner(entry.build(), renderer, entry.inputs)
+    ds = BopDataset(tiny_data)
+    errs = []  # (iterations 0, 1, 3) x rows: ADD-S, rotation and translation errors
+    for r in range(len(cache["T_hyp"])):
+        scene_id, im_id, gt_id = (int(v) for v in cache["ids"][r])
+        f = ds.read_frame(scene_id, im_id)
+        obj = objects[int(cache["obj_id"][r])]
+        T0 = cache["T_hyp"][r].astype(np.float64)
+        target = CropTarget(f.rgb, f.camera.K, None, objects.index(int(cache["obj_id"][r])), obj.radius, T0)
+        T1 = ref.refine([target], 1)[0]
+        T3 = ref.refine([dataclasses.replace(target, T_cam_obj=T1)], 2)[0]
+        T_gt = cache["T_gt"][r, 0].astype(np.float64)
+        pts = obj.model_points()
+        errs.append([(adds(T[0, :3, :3], T[0, :3, 3], T_gt[:3, :3], T_gt[:3, 3], pts),
+                      rotation_angle(T[0, :3, :3], T_gt[:3, :3]), np.linalg.norm(T[0, :3, 3] - T_gt[:3, 3]))
+                     for T in (T0, T1, T3)])
+    e = np.array(errs).mean(0)  # (3 iterations, 3 errors)
+    assert e[1, 0] < 0.8 * e[0, 0] and e[2, 0] < 0.8 * e[0, 0], e
 
 
 def _trainer(tiny_data, run_dir, steps, with_depth=False, unroll=None, **loop):
@@ -325,6 +359,33 @@ def test_init_starts_a_run_from_another_runs_weights(tiny_data, tmp_path):
     missing = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'm'}", f"init={tmp_path / 'none.pt'}",
                       "train.max_steps=1", *TINY, check=False)
     assert missing.returncode != 0 and "not found" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_scorer_trains_on_grid_groups_its_refiner_refined(tiny_runs, tiny_data, tmp_path):
+    """model.hypotheses.source=grid: the cache's groups are registration's grid rotations refined by
+    model.refiner (whose weights name the cache), labelled by rotation and translation error."""
+    ref_dir = tiny_runs["refiner"][0]
+    out = tmp_path / "grid"
+    grid = ["model=scorer", "model.hypotheses.source=grid", "model.hypotheses.group_size=8"]
+    run_cli("train", *grid, f"model.refiner={ref_dir}", f"data={tiny_data}", f"out={out}", "train.max_steps=3",
+            "train.batch_size=16", "train.val_every=3", *TINY)
+    entry = load_bundle(out / "bundle.pt", require=("scorer",))["scorer"]
+    assert {"top1_within_deg", "oracle"} <= set(entry.provenance["last_val"])
+    (meta,) = (p for p in (tiny_data / "rgbtrack_cache").glob("*/meta.json")
+               if json.loads(p.read_text())["spec"]["hypotheses"]["source"] == "grid")
+    refiner = load_bundle(ref_dir, require=("refiner",))["refiner"]
+    assert json.loads(meta.read_text())["spec"]["refiner"] == weights_digest(refiner.state_dict)
+    cache = load_cache(meta.parent)
+    T_hyp, T_gt = cache["T_hyp"].astype(np.float64), cache["T_gt"].astype(np.float64)
+    # T_gt is each hypothesis' nearest symmetric twin of the truth: the labels are its errors' thresholds
+    rot = np.rad2deg(rotation_angle(T_hyp[..., :3, :3], T_gt[..., :3, :3]))
+    dt = np.linalg.norm(T_hyp[..., :3, 3] - T_gt[..., :3, 3], axis=-1) / (2 * cache["radius"][:, None])
+    assert np.array_equal(cache["label"], (rot < 10.0) & (dt < 0.25))
+    assert (dt > 0.0).all()  # refined at a trial depth, never the truth's translation
+    for args, says in (([], "model.refiner"), ([f"model.refiner={tmp_path / 'none'}"], "not found")):
+        bad = run_cli("train", *grid, *args, f"data={tiny_data}", f"out={tmp_path / 'b'}", *TINY, check=False)
+        assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
+        assert "cache" not in bad.stderr  # refused before any work
 
 
 @pytest.mark.slow
