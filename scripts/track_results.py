@@ -1,8 +1,8 @@
 """Tracking results on gen_data sequences of the box: ADD-S AUC and frames to recover after the occlusion,
-for RGBTrack mode, "last depth", "no recovery", "+ depth" and RGBTrack with untrained weights, in one run, on the
-three sets of the held-out protocol (rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training
-seed, to show the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, rendered
-by pyrender with MSAA and shadows).
+for the paper's method (mode=paper, the baseline row), RGBTrack mode, "last depth", "no recovery", "+ depth"
+and RGBTrack with untrained weights, in one run, on the three sets of the held-out protocol
+(rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training seed, to show the gap), **new pool**
+(another seed, same renderer), **other renderer** (another seed, rendered by pyrender with MSAA and shadows).
 
     python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [modes=rgbtrack,...] [out=FILE.json]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [scene=GROUP] [object_set=box]
@@ -33,7 +33,8 @@ from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
 from rgbtrack.infer.sources import open_input
 
-RUNS = {"rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False), "no_recovery": ("no_recovery", False),
+RUNS = {"paper": ("paper", False), "rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False),
+        "no_recovery": ("no_recovery", False),
         "depth": ("depth", False), "untrained": ("rgbtrack", True)}
 
 

@@ -1,5 +1,6 @@
-# python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=m|cm|mm|auto] [mode=rgbtrack|last_depth|no_recovery|depth]
-#   seq: a FoundationPose demo folder (rgb/, masks/000000.png, cam_K.txt, mesh/*.obj, optional depth/)
+# python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=m|cm|mm|auto] [mode=rgbtrack|paper|last_depth|no_recovery|depth]
+#   seq: a FoundationPose demo folder (rgb/, masks/000000.png, cam_K.txt, mesh/*.obj, optional depth/), a video file
+#        (.mp4/.avi/.mov/.mkv: give mask=, cam_K= and mesh=)
 #        or a BOP scene folder (DATASET/SPLIT/SCENE; obj_id picks the object, its first-frame mask is used)
 defaults:
   - renderer: mujoco
@@ -12,8 +13,11 @@ out: ???
 overwrite: false    # out must be empty (or new); true empties it first
 units: auto         # units of the mesh file (m, cm, mm, auto); poses are written in metres in the mesh's frame
 mesh: null          # a mesh file instead of the one in seq
+mask: null          # the first frame's mask instead of seq's masks/<first>.png
+cam_K: null         # an intrinsics file instead of seq's cam_K.txt
 obj_id: 1           # BOP scenes: which object; also the obj_id of the BOP results CSV
-mode: rgbtrack      # rgbtrack (RGB only) | last_depth (ablation) | no_recovery | depth ("+ depth": uses depth/)
+mode: rgbtrack      # rgbtrack (RGB only) | paper (RGBTrack as written: binary search, from the last pose, no depth
+                    # nudge; rgbtrack.infer.pipeline.MODES) | last_depth (ablation) | no_recovery | depth ("+ depth")
 device: cpu
 untrained: false    # random weights of the bundle's networks (to show what training buys)
 overlay: false      # write OUT/overlay/%06d.png (3D box and axes, coloured by tracker state)
@@ -36,7 +40,10 @@ track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and 
   recovery_iterations: 1
   recovery_depth_rounds: 2
   score_frames: false
+  theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
+  mask_prior: false     # true: the 2D tracker searches around the predicted pose's silhouette (then not independent)
   max_coast_frames: 5
+  coast_z_damping: 0.5  # the filter's depth velocity is multiplied by this each frame it coasts (1 = the paper's filter)
   area_depth_gain: 0.5   # pull z towards the mask-area depth each tracked frame (0 = pure RGBTrack)
 thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40

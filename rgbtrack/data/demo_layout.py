@@ -108,7 +108,7 @@ class DemoSequence:
 
     Attributes:
         seq_dir: the sequence folder.
-        K: (3, 3) intrinsics from cam_K.txt.
+        K: (3, 3) intrinsics from cam_K.txt (or the ``cam_K`` file given).
         rgb_paths: the frames, sorted by file name.
         stems: the frames' file stems, their ids in every output.
     Raises:
@@ -116,7 +116,7 @@ class DemoSequence:
         ValueError: cam_K.txt is malformed.
     """
 
-    def __init__(self, seq_dir: str | os.PathLike):
+    def __init__(self, seq_dir: str | os.PathLike, cam_K: str | os.PathLike | None = None):
         self.seq_dir = Path(seq_dir)
         rgb_dir = self.seq_dir / DEMO_PATHS["rgb_dir"]
         if not rgb_dir.is_dir():
@@ -124,7 +124,7 @@ class DemoSequence:
         self.rgb_paths = image_files(rgb_dir)
         if not self.rgb_paths:
             raise FileNotFoundError(f"{rgb_dir}: no image frames")
-        self.K = read_cam_K(self.seq_dir / DEMO_PATHS["cam_K"])
+        self.K = read_cam_K(cam_K or self.seq_dir / DEMO_PATHS["cam_K"])  # cam_K: another file instead
 
     def __len__(self) -> int:
         return len(self.rgb_paths)

@@ -202,6 +202,58 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return im
 
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+
+
+class VideoFrames:
+    """The frames of a video file (OpenCV's decoder), read in order; ``frame(i)`` -> (H, W, 3) uint8 RGB.
+
+    The frames are counted once on open (containers' frame counts are often wrong). Reading forward is
+    sequential; asking for an earlier frame re-opens the file.
+    Raises ImageError naming the file when it cannot be opened or holds no frame.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such video file")
+        cap = self._open()
+        n = 0
+        while cap.grab():
+            n += 1
+        cap.release()
+        if n == 0:
+            raise ImageError(f"{self.path}: no frame could be decoded (corrupt, or a codec OpenCV lacks)")
+        self.n = n
+        self._cap, self._next, self._last = None, 0, None
+
+    def _open(self) -> cv2.VideoCapture:
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            raise ImageError(f"{self.path}: cannot open video (corrupt, or a format OpenCV cannot read)")
+        return cap
+
+    def __len__(self) -> int:
+        return self.n
+
+    def frame(self, i: int) -> np.ndarray:
+        if not 0 <= i < self.n:
+            raise IndexError(f"{self.path}: frame {i} of {self.n}")
+        if self._last is not None and i == self._next - 1:
+            return self._last
+        if self._cap is None or i < self._next:
+            if self._cap is not None:
+                self._cap.release()
+            self._cap, self._next = self._open(), 0
+        while self._next <= i:
+            ok, im = self._cap.read()
+            self._next += 1  # a frame that fails to decode still takes its place
+            if not ok:
+                raise ImageError(f"{self.path}: frame {self._next - 1} cannot be decoded")
+        self._last = cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
+        return self._last
+
+
 @contextlib.contextmanager
 def atomic_dir(final_dir: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
     """Builds a folder under a temp name and renames it to ``final_dir`` only if the block succeeds.

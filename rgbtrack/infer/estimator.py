@@ -7,6 +7,7 @@ with an observed mask. ``Observation`` is the frame they look at.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,6 +94,10 @@ class Silhouettes:
         return m > 0
 
 
+log = logging.getLogger("rgbtrack.infer")
+WARN_SIZE_RATIO = 1.5  # a mesh this much larger or smaller than the bundle's objects is warned about
+
+
 class PoseEstimator:
     """A bundle's refiner and scorer with one renderer holding every object's mesh.
 
@@ -132,6 +137,12 @@ class PoseEstimator:
                 if not lo / max_size_ratio <= o.diameter <= hi * max_size_ratio:
                     raise BundleError(f"{o.path}: mesh diameter {o.diameter:.3f} m is far from the objects {bundle} "
                                       f"was trained on ({lo:.3f}-{hi:.3f} m): wrong units or wrong bundle?")
+                if not lo / WARN_SIZE_RATIO <= o.diameter <= hi * WARN_SIZE_RATIO:
+                    # A mesh of the wrong scale gives depth wrong by the same factor, silently.
+                    log.warning("%s: mesh diameter %.3f m is %.1fx the objects %s was trained on (%.3f-%.3f m): if "
+                                "the mesh's scale is not the object's, give units= or scale.mode=depth|distance|size",
+                                o.path, o.diameter, o.diameter / (hi if o.diameter > hi else lo), bundle,
+                                lo, hi)
         r = make_renderer(renderer) if isinstance(renderer, str) else renderer
         r.set_meshes([o.mesh for o in objects])
 

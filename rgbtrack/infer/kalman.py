@@ -138,6 +138,15 @@ class PoseKalman:
         self._P = F @ self._P @ F.T + self._Q
         return self.pose
 
+    def damp_velocity(self, factor) -> None:
+        """Scale the translational velocity by ``factor`` (a number, or (3,) per camera axis) and its
+        uncertainty with it: e.g. the depth velocity while no measurement arrives."""
+        self._require_init()
+        f = np.broadcast_to(np.asarray(factor, np.float64), (3,))
+        self._x[_V] *= f
+        self._P[_V, :] *= f[:, None]
+        self._P[:, _V] *= f[None, :]
+
     def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None) -> np.ndarray:
         """Fuse a measured pose (4, 4) and return the filtered pose (4, 4).
 

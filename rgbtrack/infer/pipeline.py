@@ -32,9 +32,15 @@ from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings
 
 log = logging.getLogger("rgbtrack.track")
 
-# What each mode changes: the refiner's observed input, recovery on/off, and whether depth is read.
+# What each mode changes: the refiner's observed input, recovery on/off, whether depth is read, and settings
+# of the track and register nodes it fixes. "paper" is RGBTrack as written (paper sections 4-5): Algorithm 1's
+# binary search, refinement from the last pose, recovery from the filter's rotation and depth with no depth
+# rounds, no mask-area depth nudge, a plain constant-velocity filter.
 MODES = {
     "rgbtrack": {"input": "zero", "recovery": True, "depth": False},
+    "paper": {"input": "zero", "recovery": True, "depth": False,
+              "track": {"start": "last", "area_depth_gain": 0.0, "recovery_depth_rounds": 0, "coast_z_damping": 1.0},
+              "register": {"method": "binary_search"}},
     "last_depth": {"input": "last_depth", "recovery": True, "depth": False},
     "no_recovery": {"input": "zero", "recovery": False, "depth": False},
     "depth": {"input": "zero", "recovery": True, "depth": True},
@@ -57,17 +63,20 @@ def _mode(mode: str) -> dict:
     return MODES[mode]
 
 
-def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
-    return Registrar(estimator, build(RegisterSettings, cfg.register, where="register"))
+def registrar(cfg: DictConfig, estimator: PoseEstimator, mode: str = "rgbtrack") -> Registrar:
+    """The register node's search, with what the mode fixes."""
+    return Registrar(estimator, build(RegisterSettings, cfg.register, where="register",
+                                      **_mode(mode).get("register", {})))
 
 
 def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str) -> Tracker:
     """A tracker for object 0 of ``estimator`` set up by the track config and a mode (``MODES``)."""
     m = _mode(mode)
-    settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"])
+    settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"],
+                     **m.get("track", {}))
     mt_cfg = plain(cfg.mask_tracker)
     mask_tracker = make_mask_tracker(mt_cfg.pop("kind"), **mt_cfg) if settings.recovery else None
-    return Tracker(estimator, 0, inp.K, inp.first_mask.shape, registrar=registrar(cfg, estimator),
+    return Tracker(estimator, 0, inp.K, inp.first_mask.shape, registrar=registrar(cfg, estimator, mode),
                    mask_tracker=mask_tracker, kalman=PoseKalman(**plain(cfg.kalman)),
                    thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
 
@@ -189,7 +198,8 @@ def run(cfg: DictConfig) -> dict:
     ``cfg.overwrite``); -> the summary."""
     mode = str(cfg.mode)
     use_depth = _mode(mode)["depth"]  # checked before the bundle and the mesh are loaded
-    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh)
+    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh, mask=cfg.mask,
+                     cam_K=cfg.cam_K)
     est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
     tracker = build_tracker(cfg, inp, est, mode)
     out = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool))

@@ -45,7 +45,7 @@ class LossThresholds:
 
     Attributes:
         min_mask_area: pixels; a mask smaller than this means the object is not visible.
-        theta1_px: pixels; largest distance between the mask's centre and the predicted pose's projected centre.
+        theta1_px: pixels; largest distance between the mask's centre and the estimated pose's projected centre.
         theta2: largest relative area gap |A_mask - A_render| / max(A_render, 1).
         max_dist_3d: metres; largest distance between the pose's translation and the mask's 3D centre
             (only tested when depth gives that distance).

@@ -2,8 +2,9 @@
 recover when the 2D mask tracker and the Kalman filter say the pose is lost (paper sections 4-5).
 
 Per frame (``track``): the filter predicts the pose; the 2D mask tracker finds the object's mask in the
-image (the prediction's silhouette is only where it looks first); while TRACKING the refiner updates the
-pose with zero observed xyz and the loss tests compare it with the mask (``rgbtrack.infer.state``).
+image on its own (with ``mask_prior``, the prediction's silhouette is where it looks first); while
+TRACKING the refiner updates the pose with zero observed xyz and the loss tests compare it with the mask
+(``rgbtrack.infer.state``).
 LOST (nothing seen) reports the filter's prediction; RECOVERING re-registers from ~20 hypotheses around
 the prediction and accepts the best only if it passes the same tests.
 
@@ -43,8 +44,12 @@ class TrackSettings:
     tracker, loss tests and re-registration (off = plain frame-to-frame refinement);
     recovery_hypotheses / recovery_iterations / recovery_depth_rounds: the re-registration around the
     prediction (depth rounds: see ``Registrar.depth_rounds``);
-    score_frames: also score each tracked pose (one more network pass per frame); max_coast_frames: after
-    this many frames on the filter alone its velocity is dropped (the pose holds still); area_depth_gain: the
+    score_frames: also score each tracked pose (one more network pass per frame); theta1_ref: theta1 measures
+    from the refined pose's projected centre ("estimate", the paper's test) or the filter's ("prediction",
+    which never sees a refined pose drift); mask_prior: the 2D tracker searches where the predicted pose's
+    silhouette is (its mask then leans on the pose it should check); max_coast_frames: after
+    this many frames on the filter alone its velocity is dropped (the pose holds still); coast_z_damping: the
+    factor on the filter's depth velocity per frame it coasts (1 = constant velocity); area_depth_gain: the
     fraction (in log depth) of the mask-area depth correction applied to each tracked pose (0 = off)."""
 
     iterations: int = _DEFAULTS["iterations"]
@@ -55,7 +60,10 @@ class TrackSettings:
     recovery_iterations: int = _DEFAULTS["recovery_iterations"]
     recovery_depth_rounds: int = _DEFAULTS["recovery_depth_rounds"]
     score_frames: bool = _DEFAULTS["score_frames"]
+    theta1_ref: str = _DEFAULTS["theta1_ref"]
+    mask_prior: bool = _DEFAULTS["mask_prior"]
     max_coast_frames: int = _DEFAULTS["max_coast_frames"]
+    coast_z_damping: float = _DEFAULTS["coast_z_damping"]
     area_depth_gain: float = _DEFAULTS["area_depth_gain"]
 
     def __post_init__(self):
@@ -65,6 +73,10 @@ class TrackSettings:
             raise ValueError(f"track start must be 'prediction' or 'last', got {self.start!r}")
         if self.iterations < 1:
             raise ValueError(f"track iterations must be >= 1, got {self.iterations}")
+        if not 0.0 <= self.coast_z_damping <= 1.0:
+            raise ValueError(f"track coast_z_damping must be in [0, 1], got {self.coast_z_damping}")
+        if self.theta1_ref not in ("estimate", "prediction"):
+            raise ValueError(f"track theta1_ref must be 'estimate' or 'prediction', got {self.theta1_ref!r}")
 
 
 @dataclass
@@ -192,8 +204,10 @@ class Tracker:
         return self._result(T_pred, state, predicted=True, check=check, times=timer.times)
 
     def _coast(self, T_pred: np.ndarray) -> None:
-        """One more frame reported from the filter alone."""
+        """One more frame reported from the filter alone: its depth velocity is damped (coast_z_damping),
+        since extrapolating z through hidden frames is what sends an RGB-only tracker's depth away."""
         self._coasting += 1
+        self.kf.damp_velocity((1.0, 1.0, self.settings.coast_z_damping))
         if self._coasting >= self.settings.max_coast_frames:
             # Constant velocity is a guess that gets worse every frame: stop extrapolating.
             self.kf.reset(T_pred)
@@ -205,14 +219,16 @@ class Tracker:
         t = time.perf_counter()
         T_pred = self.kf.predict()
         t = timer("filter", t)
-        ms, pred_centre = None, None
-        # The prediction's silhouette is the 2D tracker's search prior and theta1's reference: without
-        # recovery nothing uses it.
+        ms, pred_centre, prior = None, None, None
+        # The prediction's silhouette is rendered only where something uses it: the 2D tracker's search prior
+        # (mask_prior; otherwise the 2D tracker stays independent of the pose it checks) or theta1's reference.
         if self.settings.recovery:
-            sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
-            pred_centre = sil_pred.centre[0]
-            t = timer("render", t)
-            self.last_mask = self.mask_tracker.step(obs.rgb, prior=sil_pred.image_mask(0, self.hw))
+            if self.settings.mask_prior or self.settings.theta1_ref == "prediction":
+                sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
+                pred_centre = sil_pred.centre[0]
+                prior = sil_pred.image_mask(0, self.hw) if self.settings.mask_prior else None
+                t = timer("render", t)
+            self.last_mask = self.mask_tracker.step(obs.rgb, prior=prior)
             ms = mask_stats(self.last_mask)
             timer("mask_tracker", t)
         start = None
@@ -228,9 +244,8 @@ class Tracker:
         return Observation(obs.rgb, obs.K, mask=obs.mask, depth=ren.depth[0], source=obs.source)
 
     def _check(self, obs: Observation, T: np.ndarray, ms, pred_centre: np.ndarray | None) -> FrameCheck:
-        """The loss tests of pose T against the 2D tracker's mask; theta1 measures from ``pred_centre``
-        (the filter's prediction while tracking) or, when None, from T's own projected centre (a
-        recovered pose is judged by where it is, not by a prediction that drifted while lost)."""
+        """The loss tests of pose T against the 2D tracker's mask; theta1 measures from T's own projected
+        centre, or from ``pred_centre`` when given (the filter's prediction, theta1_ref "prediction")."""
         sil = self.est.silhouettes(obs, self.obj, T[None])
         pred_centre = sil.centre[0] if pred_centre is None else pred_centre
         dist_3d = None
@@ -273,7 +288,7 @@ class Tracker:
             self.frame += 1
             return self._result(self.T, self.sm.state, score=score, times=timer.times)
         if self.sm.state == TrackState.TRACKING:
-            check = self._check(obs, T_ref, ms, pred_centre)
+            check = self._check(obs, T_ref, ms, pred_centre if self.settings.theta1_ref == "prediction" else None)
             state = self.sm.after_track(check)
         else:
             check = check_frame(ms.area, ms.centre, pred_centre, None, self.th)  # only visibility matters here

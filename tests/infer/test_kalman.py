@@ -137,3 +137,22 @@ def test_errors_before_reset_and_on_bad_input():
         kf.update(np.eye(4), r_trans=0.0)
     with pytest.raises(ValueError, match="q_trans"):
         PoseKalman(q_trans=-1.0)
+
+
+def test_damped_depth_velocity_stops_extrapolating_z_but_not_x():
+    kf = PoseKalman()
+    kf.reset(make_T(np.eye(3), np.array([0.0, 0.0, 0.5])))
+    for i in range(1, 8):  # moving away and to the right, 1 cm per frame each
+        kf.predict()
+        kf.update(make_T(np.eye(3), np.array([0.01 * i, 0.0, 0.5 + 0.01 * i])))
+    v0, _ = kf.velocity
+    var0 = np.diag(kf._P)[3:6].copy()
+    kf.damp_velocity((1.0, 1.0, 0.5))
+    v1, _ = kf.velocity
+    np.testing.assert_allclose(v1, v0 * [1, 1, 0.5])
+    np.testing.assert_allclose(np.diag(kf._P)[3:6], var0 * [1, 1, 0.25])
+    z = []
+    for _ in range(10):  # coasting: 0.5 + 0.25 + ... of the velocity, under twice its one-frame step
+        z.append(kf.predict()[2, 3])
+        kf.damp_velocity((1.0, 1.0, 0.5))
+    assert z[-1] - z[0] < 2 * v0[2]

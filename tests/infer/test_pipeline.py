@@ -102,3 +102,28 @@ def test_scale_json_is_what_eval_reads(seq, tmp_path):
     summary = evaluate(out, seq).metrics()
     scale = next(iter(summary.values()))["sequences"][seq.name]["scale"]
     assert scale["recovered_scale"] == pytest.approx(rec.recovered_scale) and scale["rel_error"] is None
+
+
+@pytest.mark.slow
+def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
+    """mode=paper: Algorithm 1's binary search, refinement from the last pose, no depth nudge, recovery without
+    depth rounds, a plain constant-velocity filter; theta1 measured from the refined pose in every mode. It
+    tracks the sequence end to end."""
+    cfg = _cfg(seq, tmp_path / "out", "mode=paper")
+    inp = open_input(seq, units="m")
+    est = pipeline.build_estimator(cfg, inp)
+    paper = pipeline.build_tracker(cfg, inp, est, "paper")
+    assert paper.registrar.settings.method == "binary_search"
+    s = paper.settings
+    assert (s.start, s.area_depth_gain, s.recovery_depth_rounds, s.coast_z_damping, s.recovery, s.input) == (
+        "last", 0.0, 0, 1.0, True, "zero")
+    default = pipeline.build_tracker(cfg, inp, est, "rgbtrack")
+    assert default.registrar.settings.method == "area_search" and default.settings.start == "prediction"
+    assert default.settings.coast_z_damping < 1.0 and not default.settings.mask_prior
+    assert s.theta1_ref == default.settings.theta1_ref == "estimate"
+    summary = pipeline.run(cfg)
+    assert summary["frames"] == 44
+    ev = evaluate(tmp_path / "out", seq)
+    e = next(iter(ev.errors.values()))[seq.name]
+    diameter = est.objects[0].diameter
+    assert np.median(e.adds[:8]) < 0.1 * diameter  # the first smooth stretch, registered by binary search

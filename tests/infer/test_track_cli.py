@@ -39,6 +39,33 @@ def test_track_writes_a_pose_for_every_frame(box_data, box_seq, tmp_path):
 
 
 @pytest.mark.slow
+def test_track_reads_a_video_with_its_files_named(box_data, box_seq, tmp_path):
+    """seq=clip.avi mask= cam_K= mesh=: the frames of a video, named by index, tracked like the folder."""
+    seq = box_data / "sequences" / "000000"
+    n = 8
+    clip = tmp_path / "clip.avi"
+    rgb0 = cv2.imread(str(seq / "rgb" / "000000.png"))
+    w = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (rgb0.shape[1], rgb0.shape[0]))
+    for i in range(n):
+        w.write(cv2.imread(str(seq / "rgb" / f"{i:06d}.png")))
+    w.release()
+    mesh = next((seq / "mesh").glob("*.obj"))
+    files = [f"mask={seq / 'masks' / '000000.png'}", f"cam_K={seq / 'cam_K.txt'}", f"mesh={mesh}"]
+    _track(clip, tmp_path / "out", *files)
+    poses = sorted(p.stem for p in (tmp_path / "out" / "ob_in_cam").glob("*.txt"))
+    assert poses == [f"{i:06d}" for i in range(n)]
+    for i in (0, n - 1):
+        T, G = read_pose(tmp_path / "out" / "ob_in_cam" / f"{i:06d}.txt"), box_seq.gt_pose(i)
+        assert np.linalg.norm(T[:3, 3] - G[:3, 3]) < 0.03
+    err = _error(clip, tmp_path, *files[1:])
+    assert "clip.avi: a video needs mask=FILE" in err
+    # the same keys replace a folder's own files
+    other_K = tmp_path / "K.txt"
+    other_K.write_text("1000 0 960\n0 1000 540\n0 0 1\n")
+    assert "K.txt: principal point cx=960.0" in _error(seq, tmp_path, f"cam_K={other_K}")
+
+
+@pytest.mark.slow
 def test_track_reads_a_bop_scene(box_data, tmp_path):
     """A BOP scene as input: one pose per image, named by its im_id, in the BOP model's frame (mm PLY)."""
     _track(box_data / "test" / "000000", tmp_path / "bop", "mode=no_recovery")
@@ -93,6 +120,12 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     assert "mask is 320x240 but the frames are 640x480" in _error(broken_seq, tmp_path)
     cv2.imwrite(str(mask), np.zeros_like(good))
     assert "first-frame mask is empty" in _error(broken_seq, tmp_path)
+    cv2.imwrite(str(mask), np.full_like(good, 255))  # a whole-image placeholder
+    assert "first-frame mask covers 100% of the image" in _error(broken_seq, tmp_path)
+    frame = np.zeros_like(good)
+    frame[0, :] = frame[-1, :] = frame[:, 0] = frame[:, -1] = 255  # an inverted mask's outline
+    cv2.imwrite(str(mask), frame)
+    assert "first-frame mask touches all four image borders" in _error(broken_seq, tmp_path)
     cv2.imwrite(str(mask), good)
 
     assert "declared units 'mm' give a 0.000114 m object" in _error(broken_seq, tmp_path, "units=mm")
@@ -101,6 +134,11 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     big.apply_scale(8.0)
     big.export(tmp_path / "big.ply")
     assert "far from the objects" in _error(broken_seq, tmp_path, f"mesh={tmp_path / 'big.ply'}")
+    # 3 times the size: tracked (a scanned mesh may be in other units), with a warning naming the way out
+    big.apply_scale(3.0 / 8.0)
+    big.export(tmp_path / "big3.ply")
+    warned = _track(broken_seq, tmp_path / "o3", f"mesh={tmp_path / 'big3.ply'}", "mode=no_recovery")
+    assert "is 3.0x the objects" in warned.stderr and "scale.mode=depth|distance|size" in warned.stderr
     bad = tmp_path / "bad.pt"
     bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
     assert "corrupt or truncated bundle" in _error(broken_seq, tmp_path, f"bundle={bad}")
