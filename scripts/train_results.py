@@ -47,6 +47,7 @@ from rgbtrack.eval.heldout import (
     training_pool,
 )
 from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator
@@ -98,8 +99,7 @@ def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: l
     dz = {name: [] for name in scorers}
     t0 = time.perf_counter()
     for f in frames:
-        rows, cols = np.nonzero(f.mask)
-        uv = np.array([(cols.min() + cols.max()) / 2.0, (rows.min() + rows.max()) / 2.0])
+        uv = box_centre(mask_box(f.mask))
         for name, sc in scorers.items():
             if grid_depth == "true":
                 z = f.T_gt[2, 3]

@@ -22,6 +22,12 @@ def mask_box(mask: np.ndarray) -> np.ndarray | None:
     return None if w == 0 else np.array([x, y, x + w - 1, y + h - 1], np.int64)
 
 
+def box_centre(box: np.ndarray) -> np.ndarray:
+    """(2,) float64 (u, v) centre of a ``mask_box`` box (4,): where registration back-projects the object's
+    centre."""
+    return np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0])
+
+
 def true_runs(flags: np.ndarray, min_len: int = 1) -> list[tuple[int, int]]:
     """Runs of consecutive True in a 1D flag array, in order.
 

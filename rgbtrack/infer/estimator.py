@@ -18,7 +18,7 @@ import torch
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
-from rgbtrack.geometry.masks import mask_box
+from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 
@@ -70,7 +70,7 @@ def mask_stats(mask: np.ndarray | None) -> MaskStats:
     if box is None:
         return MaskStats(0, None, None)
     box = box.astype(np.float64)
-    return MaskStats(int(np.count_nonzero(mask)), np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]), box)
+    return MaskStats(int(np.count_nonzero(mask)), box_centre(box), box)
 
 
 @dataclass

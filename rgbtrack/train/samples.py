@@ -23,7 +23,7 @@ from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.crop import box_3d, crop_window, warp_to_crop
-from rgbtrack.geometry.masks import mask_box
+from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import weights_digest
@@ -162,7 +162,7 @@ def grid_hypotheses(T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray, 
     box = mask_box(mask)
     if box is None:
         raise ValueError("grid hypotheses need a non-empty visible mask")
-    uv = np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0])
+    uv = box_centre(box)
     z = T_gt[2, 3] * np.exp(rng.normal(0.0, spec.depth_std))
     t = backproject(uv[None], np.array([z]), K)[0]
     T = refine(make_T(R[pick], np.broadcast_to(t, (len(pick), 3))))
