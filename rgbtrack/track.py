@@ -1,6 +1,8 @@
 """``python -m rgbtrack.track seq=DIR bundle=FILE|RUNDIR out=OUTDIR [units=...] [mode=...] [overwrite=true]``.
 
-Tracks one object. Writes the tracker's output folder (``rgbtrack.data.layouts.TrackOutput``):
+Tracks one object, or several together (masks/<first>_<name>.png with mesh/<name>.obj, or mask=[...]
+mesh=[...] lists), each then into OUT/<name>/. Writes the tracker's output folder
+(``rgbtrack.data.layouts.TrackOutput``):
 OUT/ob_in_cam/<frame stem>.txt (4x4 T_cam_obj, metres, the mesh's own frame; with scale recovery, the
 mesh scaled by the factor in OUT/scale.json), OUT/results_bop.csv, OUT/track_log.csv (state, score and
 the loss tests per frame), OUT/summary.json, and on request overlay PNGs / an mp4. Frames without a

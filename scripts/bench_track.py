@@ -1,6 +1,7 @@
 """Tracking speed on the CPU: frames/s with and without recovery, registration seconds, time per stage.
 
     python scripts/bench_track.py [bundle=FILE] [seq=DIR] [threads=N] [KEY=VALUE track overrides ...]
+        (e.g. precision=fp32|bf16, batch_size=32, register.keep=4)
 
 Without seq, one 640x480 tracking sequence of the shipped box (fast motion, a full occlusion, leaving the
 frame) is made with gen_data in a temporary folder. Frames are decoded before timing (file reading is not
@@ -62,7 +63,9 @@ def main(argv):
         frames = [inp.rgb(i) for i in range(len(inp))]
         est = build_estimator(cfg, inp)
         h, w = frames[0].shape[:2]
-        print(f"{len(frames)} frames {w}x{h}, {torch.get_num_threads()} torch threads, bundle {args['bundle']}")
+        print(f"{len(frames)} frames {w}x{h}, {torch.get_num_threads()} torch threads, "
+              f"CPU {torch.backends.cpu.get_cpu_capability()}, networks in {est.refiner.precision}, "
+              f"batch {est.refiner.batch_size}, bundle {args['bundle']}")
         out = {}
         for mode in ("no_recovery", "rgbtrack"):
             r = out[mode] = run_mode(cfg, inp, frames, est, mode)

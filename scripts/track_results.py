@@ -1,6 +1,7 @@
-"""Tracking results on gen_data sequences of the box: ADD-S AUC and frames to recover after the occlusion,
-for the paper's method (mode=paper, the baseline row), RGBTrack mode, "last depth", "no recovery", "+ depth"
-and RGBTrack with untrained weights, in one run, on the three sets of the held-out protocol
+"""Tracking results on gen_data sequences of the box: ADD-S and ADD AUC and frames to recover after the
+occlusion, for the paper's method (mode=paper, the baseline row), the default mode, the default with each of
+its additions turned off ("-X") or an option turned on ("+X"), no recovery and untrained weights (``RUNS``;
+"last_depth" and "depth" on request), in one run, on the three sets of the held-out protocol
 (rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training seed, to show the gap), **new pool**
 (another seed, same renderer), **other renderer** (another seed, rendered by pyrender with MSAA and shadows).
 
@@ -33,9 +34,28 @@ from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
 from rgbtrack.infer.sources import open_input
 
-RUNS = {"paper": ("paper", False), "rgbtrack": ("rgbtrack", False), "last_depth": ("last_depth", False),
-        "no_recovery": ("no_recovery", False),
-        "depth": ("depth", False), "untrained": ("rgbtrack", True)}
+# name: (mode, untrained weights, track config overrides). "default - X" rows are the default mode with one of
+# its additions over the paper turned off: each one's worth is the default row's lead over it.
+RUNS = {
+    "paper": ("paper", False, []),
+    "rgbtrack": ("rgbtrack", False, []),
+    "-area_search": ("rgbtrack", False, ["register.method=binary_search"]),
+    "-start_prediction": ("rgbtrack", False, ["track.start=last"]),
+    "-area_depth": ("rgbtrack", False, ["track.area_depth=false"]),
+    "-anisotropic": ("rgbtrack", False, ["kalman.r_depth_rel=null"]),
+    "-coast_damping": ("rgbtrack", False, ["track.coast_z_damping=1.0"]),
+    "-recovery_depth": ("rgbtrack", False, ["track.recovery_depth=prediction", "track.recovery_depth_rounds=0"]),
+    "+rotation_check": ("rgbtrack", False, ["track.rotation_check_every=10"]),
+    "+filtered_output": ("rgbtrack", False, ["track.output=filtered"]),
+    "no_recovery": ("no_recovery", False, []),
+    "untrained": ("rgbtrack", True, []),
+    "last_depth": ("last_depth", False, []),
+    "depth": ("depth", False, []),
+}
+# The default run: the paper, the default, one row per addition, no recovery, untrained. "last_depth" and
+# "depth" are left out: the shipped networks were trained on zero xyz only, so those rows would measure
+# feeding depth to a network that never saw it, not what the paper's ablation measured (docs/tracking.md).
+DEFAULT_RUNS = [k for k in RUNS if k not in ("last_depth", "depth")]
 
 
 def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
@@ -43,7 +63,8 @@ def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj
     e = sequence_errors(gt, pred_dir, obj)
     summ = sequence_summary(e)
     rec = summ.get("recover_frames") or [None]
-    out = {"adds_auc": summ["adds_auc"], "recall": summ["recall"], "mean_adds_mm": 1000 * float(e.adds.mean()),
+    out = {"adds_auc": summ["adds_auc"], "add_auc": summ["add_auc"], "recall": summ["recall"],
+           "mean_adds_mm": 1000 * float(e.adds.mean()),
            "recover_frames": rec[0]}
     if masks and masks[0] is not None:
         im_ids = ds.im_ids(scene_id)
@@ -59,11 +80,12 @@ def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list
     gts = find_gt(data)
     results = {}
     for name in modes:
-        mode, untrained = RUNS[name]
+        mode, untrained, run_overrides = RUNS[name]
         per_seq = []
         for sd in seq_dirs:
             cfg = compose("track", [f"seq={sd}", f"bundle={bundle}", f"out={data}/tracks/{name}/{sd.name}",
-                                    f"untrained={untrained}", "units=m", "progress=false", *overrides])
+                                    f"untrained={untrained}", "units=m", "progress=false", *overrides,
+                                    *run_overrides])
             inp = open_input(sd, units="m")
             if untrained not in est_cache:
                 est_cache[untrained] = build_estimator(cfg, inp)
@@ -87,11 +109,12 @@ def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list
 
 
 def print_modes(results: dict) -> None:
-    print("mode          ADD-S AUC  recall  mean ADD-S mm  recover frames  mask IoU  fps   register s")
+    print("mode               ADD-S AUC  ADD AUC  recall  mean ADD-S mm  recover frames  mask IoU  fps   register s")
     for name, rs in results.items():
         rec = [r["recover_frames"] for r in rs]
         iou = [r["mask_iou"] for r in rs if "mask_iou" in r]
-        print(f"{name:13s} {np.mean([r['adds_auc'] for r in rs]):9.3f} {np.mean([r['recall'] for r in rs]):7.2f} "
+        print(f"{name:18s} {np.mean([r['adds_auc'] for r in rs]):9.3f} {np.mean([r['add_auc'] for r in rs]):8.3f} "
+              f"{np.mean([r['recall'] for r in rs]):7.2f} "
               f"{np.mean([r['mean_adds_mm'] for r in rs]):14.1f}  {str(rec):14s} "
               f"{(f'{np.mean(iou):.2f}' if iou else '-'):>8s} {np.mean([r['fps'] for r in rs]):5.1f} "
               f"{np.mean([r['register_s'] for r in rs]):6.2f}")
@@ -100,7 +123,7 @@ def print_modes(results: dict) -> None:
 def main(argv):
     # The script's keys; the rest are track config overrides (e.g. track.recovery_iterations=1).
     args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
-                                        "modes": ",".join(RUNS), "out": "", "sets": ",".join(EVAL_SETS),
+                                        "modes": ",".join(DEFAULT_RUNS), "out": "", "sets": ",".join(EVAL_SETS),
                                         "other_renderer": "", "scene": "", "object_set": "box"})
     keys = [k for k in args["sets"].split(",") if k]
     if not set(keys) - {"same_pool"}:
@@ -120,7 +143,7 @@ def main(argv):
         print_modes(results[d.key])
     print(f"\nTraining pool: {pool.describe()} ({pool.source})")
     headers = {d.key: d.header for d in made}
-    for metric, label in (("adds_auc", "ADD-S AUC"), ("recall", "recall")):
+    for metric, label in (("adds_auc", "ADD-S AUC"), ("add_auc", "ADD AUC"), ("recall", "recall")):
         rows = {name: {k: float(np.mean([r[metric] for r in results[k][name]])) for k in results} for name in modes}
         print(f"\n{three_column_table(rows, label, headers)}", end="")
     if args["out"]:

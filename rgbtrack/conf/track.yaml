@@ -12,13 +12,17 @@ bundle: ???
 out: ???
 overwrite: false    # out must be empty (or new); true empties it first
 units: auto         # units of the mesh file (m, cm, mm, auto); poses are written in metres in the mesh's frame
-mesh: null          # a mesh file instead of the one in seq
-mask: null          # the first frame's mask instead of seq's masks/<first>.png
+mesh: null          # a mesh file instead of the one in seq; several objects: a list, mesh=[a.obj,b.obj]
+mask: null          # the first frame's mask instead of seq's masks/<first>.png; several objects: mask=[a.png,b.png]
+                    # (a demo folder's masks/<first>_<name>.png with mesh/<name>.obj are several objects too:
+                    # each is tracked into OUT/<name>/)
 cam_K: null         # an intrinsics file instead of seq's cam_K.txt
 obj_id: 1           # BOP scenes: which object; also the obj_id of the BOP results CSV
 mode: rgbtrack      # rgbtrack (RGB only) | paper (RGBTrack as written: binary search, from the last pose, no depth
                     # nudge; rgbtrack.infer.pipeline.MODES) | last_depth (ablation) | no_recovery | depth ("+ depth")
 device: cpu
+batch_size: 64      # hypotheses per network call (registration refines 252 at once)
+precision: auto     # the networks' arithmetic: auto (bf16 on AVX-512/AMX CPUs and bf16 GPUs, else fp32) | bf16 | fp16 | fp32
 untrained: false    # random weights of the bundle's networks (to show what training buys)
 overlay: false      # write OUT/overlay/%06d.png (3D box and axes, coloured by tracker state)
 video: false        # also OUT/overlay.mp4
@@ -39,12 +43,18 @@ track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and 
   recovery_hypotheses: 20
   recovery_iterations: 1
   recovery_depth_rounds: 2
+  recovery_depth: mask  # recovery hypotheses at the depth the reappeared mask's area implies (prediction = the paper)
   score_frames: false
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
   mask_prior: false     # true: the 2D tracker searches around the predicted pose's silhouette (then not independent)
   max_coast_frames: 5
   coast_z_damping: 0.5  # the filter's depth velocity is multiplied by this each frame it coasts (1 = the paper's filter)
-  area_depth_gain: 0.5   # pull z towards the mask-area depth each tracked frame (0 = pure RGBTrack)
+  area_depth: true      # fuse the mask-area depth into the filter where the mask is the whole silhouette (false = the paper)
+  area_std: 0.05        # its std, relative to the distance
+  area_jump: 0.06       # log(mask / rendered area) moving faster than this per frame is occlusion: not fused
+  output: refined       # refined (the network's pose) | filtered (the Kalman filter's)
+  rotation_check_every: 0     # every N tracked frames re-score against grid rotations > 30 deg away (0 = off)
+  rotation_check_margin: 0.5  # an alternative's score must beat the pose's by this much
 thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40
   theta1_px: 50.0
@@ -57,6 +67,7 @@ kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   r_rot: 0.05
   p0_vel: 0.01      # initial velocity uncertainty (m / frame), after a reset
   p0_angvel: 0.05   # ... and angular (rad / frame)
+  r_depth_rel: 0.04 # std along the viewing ray, relative to the distance (RGB fixes u, v better than z); null = isotropic
 scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on the first frame
   mode: none        # none | depth (the paper: needs depth/) | distance (RGB only: give distance=) | size (diameter=)
   distance: null    # metres from the camera to the object centre in the first frame

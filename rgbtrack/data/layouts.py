@@ -57,6 +57,8 @@ DEMO_PATHS = MappingProxyType(
         "rgb_dir": "rgb",
         "depth": "depth/{stem}.png",
         "mask": "masks/{stem}.png",
+        "object_mask": "masks/{stem}_{name}.png",  # several objects: the first frame's mask of each
+        "object_mesh": "mesh/{name}.obj",  # ... and its mesh
         "pose": "annotated_poses/{stem}.txt",
         "pose_dir": "annotated_poses",
         "cam_K": "cam_K.txt",
@@ -252,9 +254,10 @@ class ScaleRecord:
         return rec
 
 
-# One row per frame; "times" holds the seconds per stage as "stage=s;stage=s" (stages differ by state).
+# One row per frame; "times" holds the seconds per stage as "stage=s;stage=s" (stages differ by state);
+# area_depth / rotation_switch: 1 where the mask's area was fused as depth / the rotation check replaced the pose.
 TRACK_LOG_FIELDS = ("frame", "im_id", "state", "predicted", "score", "mask_area", "center_px", "area_gap",
-                    "reasons", "seconds", "times")
+                    "reasons", "area_depth", "rotation_switch", "seconds", "times")
 
 
 class TrackOutput:
@@ -271,7 +274,9 @@ class TrackOutput:
         self._log_writer = None
 
     @classmethod
-    def create(cls, root: str | os.PathLike, overwrite: bool = False) -> TrackOutput:
+    def create(cls, root: str | os.PathLike, overwrite: bool = False, poses: bool = True) -> TrackOutput:
+        """An empty output folder (LayoutError when it holds files, unless ``overwrite``); ``poses``: make
+        ob_in_cam/ (not for the root of several objects' folders)."""
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise LayoutError(f"{root}: out exists and is not a folder")
@@ -281,7 +286,7 @@ class TrackOutput:
                                   f"overwrite=true to replace it")
             for p in root.iterdir():
                 shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-        (root / TRACK_PATHS["pose_dir"]).mkdir(parents=True, exist_ok=True)
+        (root / TRACK_PATHS["pose_dir"] if poses else root).mkdir(parents=True, exist_ok=True)
         return cls(root)
 
     def path(self, key: str, **fmt) -> Path:

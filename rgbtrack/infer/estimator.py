@@ -118,13 +118,15 @@ class PoseEstimator:
     @classmethod
     def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
                     device: str = "cpu", batch_size: int = 64, untrained: bool = False,
-                    max_size_ratio: float = 5.0) -> PoseEstimator:
+                    max_size_ratio: float = 5.0, precision: str = "auto") -> PoseEstimator:
         """Load a bundle (BundleError on a bad file) and a renderer for ``objects``.
 
         renderer: a backend name, or a Renderer to share (its meshes are replaced by ``objects``).
         untrained: random weights of the same networks (the learning-matters comparison).
         max_size_ratio: refuse meshes more than this factor larger or smaller than the objects the
         bundle was trained on (when the bundle records them).
+        precision: the networks' arithmetic (``rgbtrack.models.precision``: auto = bf16 where the device
+        runs it natively, else fp32).
         """
         from rgbtrack.models.bundle import build_net
         from rgbtrack.render import make_renderer
@@ -153,9 +155,10 @@ class PoseEstimator:
                 return build_net(e.kind, e.net).eval().to(device)
             return e.build().to(device)
 
-        ref = PoseRefiner(net("refiner"), r, entries["refiner"].inputs, device, batch_size)
-        sco = PoseScorer(net("scorer"), r, entries["scorer"].inputs, device)
-        return cls(ref, sco, objects, provenance={"bundle": str(bundle), "untrained": untrained})
+        ref = PoseRefiner(net("refiner"), r, entries["refiner"].inputs, device, batch_size, precision)
+        sco = PoseScorer(net("scorer"), r, entries["scorer"].inputs, device, precision=precision)
+        return cls(ref, sco, objects, provenance={"bundle": str(bundle), "untrained": untrained,
+                                                  "precision": ref.precision})
 
     def target(self, obs: Observation, obj: int, T: np.ndarray) -> CropTarget:
         """Hypotheses T (N, 4, 4) of object ``obj`` in ``obs``, as the networks take them."""

@@ -7,6 +7,12 @@ reset to 0, so the rotation stays on the manifold and rotation residuals never w
 
 Velocities are per frame: ``v`` in m/frame, ``w`` in rad/frame, a camera-frame rotation vector applied
 on the left, ``R_next = exp(w) R``. Poses are ``T_cam_obj`` (4, 4) float64.
+
+Measurement noise is anisotropic where RGB alone is: an image fixes where the object is seen (across the
+viewing ray) much better than how far away it is. A measured translation's noise is ``r_trans`` across the
+ray and ``r_depth_rel`` times the distance along it, i.e. the filter treats (u, v) and log z as the
+independent measurements they are. A second depth cue (the mask's area, ``update_range``) is fused along
+the ray alone.
 """
 
 from __future__ import annotations
@@ -56,6 +62,8 @@ class PoseKalman:
         r_rot: default std of a measured rotation, rad, per rotation-vector component.
         p0_vel: std of the initial translational velocity after ``reset``, m/frame (0.01 = 0.3 m/s).
         p0_angvel: std of the initial angular velocity after ``reset``, rad/frame (0.05 = 86 deg/s).
+        r_depth_rel: std of a measured translation along the viewing ray, as a fraction of the distance
+            (the std of log z); None: isotropic ``r_trans`` (the paper's plain filter).
     """
 
     def __init__(
@@ -66,6 +74,7 @@ class PoseKalman:
         r_rot: float = _DEFAULTS["r_rot"],
         p0_vel: float = _DEFAULTS["p0_vel"],
         p0_angvel: float = _DEFAULTS["p0_angvel"],
+        r_depth_rel: float | None = _DEFAULTS["r_depth_rel"],
     ):
         for name, value in [
             ("q_trans", q_trans),
@@ -77,6 +86,9 @@ class PoseKalman:
         ]:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value}")
+        if r_depth_rel is not None and not (np.isfinite(r_depth_rel) and r_depth_rel > 0):
+            raise ValueError(f"r_depth_rel must be a positive number or None, got {r_depth_rel}")
+        self.r_depth_rel = None if r_depth_rel is None else float(r_depth_rel)
         self.q_trans, self.q_rot = float(q_trans), float(q_rot)
         self.r_trans, self.r_rot = float(r_trans), float(r_rot)
         self.p0_vel, self.p0_angvel = float(p0_vel), float(p0_angvel)
@@ -101,6 +113,7 @@ class PoseKalman:
         # T0 is itself a measurement, so it starts as uncertain as one.
         stds = np.repeat([self.r_trans, self.p0_vel, self.r_rot, self.p0_angvel], 3)
         self._P = np.diag(stds**2)
+        self._P[_T, _T] = self.translation_cov(T0[:3, 3])
 
     @property
     def initialized(self) -> bool:
@@ -147,6 +160,17 @@ class PoseKalman:
         self._P[_V, :] *= f[:, None]
         self._P[:, _V] *= f[None, :]
 
+    def translation_cov(self, t: np.ndarray, r_trans: float | None = None) -> np.ndarray:
+        """(3, 3) noise covariance of a measured translation t (3,): ``r_trans`` across the viewing ray,
+        ``r_depth_rel * |t|`` along it (isotropic ``r_trans`` without r_depth_rel)."""
+        r_trans = self.r_trans if r_trans is None else float(r_trans)
+        if self.r_depth_rel is None:
+            return r_trans**2 * np.eye(3)
+        dist = float(np.linalg.norm(t))
+        n = np.asarray(t, np.float64) / max(dist, 1e-9)
+        along = np.outer(n, n)
+        return r_trans**2 * (np.eye(3) - along) + (self.r_depth_rel * dist) ** 2 * along
+
     def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None) -> np.ndarray:
         """Fuse a measured pose (4, 4) and return the filtered pose (4, 4).
 
@@ -159,7 +183,9 @@ class PoseKalman:
         r_rot = self.r_rot if r_rot is None else float(r_rot)
         if not (r_trans > 0 and r_rot > 0):
             raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
-        R_meas = np.diag(np.repeat([r_trans, r_rot], 3) ** 2)
+        R_meas = np.zeros((6, 6))
+        R_meas[:3, :3] = self.translation_cov(T_meas[:3, 3], r_trans)
+        R_meas[3:, 3:] = r_rot**2 * np.eye(3)
 
         # phi is 0 before the update, so the rotation innovation is the residual itself.
         residual = (Rotation.from_matrix(T_meas[:3, :3]) * self._R.inv()).as_rotvec()
@@ -172,5 +198,24 @@ class PoseKalman:
         self._P = A @ self._P @ A.T + K @ R_meas @ K.T
 
         self._R = Rotation.from_rotvec(self._x[_PHI]) * self._R
+        self._x[_PHI] = 0.0
+        return self.pose
+
+    def update_range(self, distance: float, std: float) -> np.ndarray:
+        """Fuse a measured distance (m) of the object's centre from the camera along the estimate's own
+        viewing ray, with noise ``std`` (m): a depth cue that says nothing about where the object is seen
+        (e.g. the mask's area). -> the filtered pose (4, 4)."""
+        self._require_init()
+        if not (np.isfinite(distance) and distance > 0 and np.isfinite(std) and std > 0):
+            raise ValueError(f"a range measurement needs a positive distance and std, got {distance}, {std}")
+        t = self._x[_T]
+        H = np.zeros((1, 12))
+        H[0, _T] = t / max(float(np.linalg.norm(t)), 1e-9)
+        S = float((H @ self._P @ H.T)[0, 0]) + std**2
+        K = (self._P @ H.T) / S
+        self._x = self._x + K[:, 0] * (distance - float(H[0, _T] @ t))
+        A = np.eye(12) - K @ H
+        self._P = A @ self._P @ A.T + std**2 * (K @ K.T)
+        self._R = Rotation.from_rotvec(self._x[_PHI]) * self._R  # a correlated rotation error moves too
         self._x[_PHI] = 0.0
         return self.pose

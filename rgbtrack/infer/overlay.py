@@ -19,9 +19,10 @@ def box_corners(bounds: np.ndarray) -> np.ndarray:
 
 
 def draw_pose(rgb: np.ndarray, T_cam_obj: np.ndarray, K: np.ndarray, bounds: np.ndarray,
-              state: str = "tracking", text: str = "") -> np.ndarray:
+              state: str = "tracking", text: str = "", text_row: int = 0) -> np.ndarray:
     """Copy of rgb (H, W, 3) uint8 with the box (bounds (2, 3) in the object frame, metres) and the
-    object's x/y/z axes (red/green/blue) at pose T_cam_obj (4, 4); the box is coloured by ``state``."""
+    object's x/y/z axes (red/green/blue) at pose T_cam_obj (4, 4); the box is coloured by ``state``;
+    ``text`` goes on line ``text_row`` (one per object when several are drawn)."""
     img = np.ascontiguousarray(rgb.copy())
     if T_cam_obj[2, 3] <= 0:
         return img
@@ -37,6 +38,6 @@ def draw_pose(rgb: np.ndarray, T_cam_obj: np.ndarray, K: np.ndarray, bounds: np.
         for k, colour in enumerate([(255, 0, 0), (0, 255, 0), (0, 0, 255)]):
             cv2.line(img, tuple(uv[0]), tuple(uv[k + 1]), colour, 2, cv2.LINE_AA)
     if text:
-        cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, STATE_COLOURS.get(state, (255, 255, 255)),
-                    2, cv2.LINE_AA)
+        cv2.putText(img, text, (8, 22 + 24 * text_row), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                    STATE_COLOURS.get(state, (255, 255, 255)), 2, cv2.LINE_AA)
     return img

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig
 from tqdm import tqdm
 
 from rgbtrack.config import build, plain, value
@@ -28,18 +28,21 @@ from rgbtrack.infer.register import RegisterSettings, Registrar
 from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size
 from rgbtrack.infer.sources import TrackInput, open_input
 from rgbtrack.infer.state import LossThresholds, TrackState
-from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings
+from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings, track_all
 
 log = logging.getLogger("rgbtrack.track")
 
 # What each mode changes: the refiner's observed input, recovery on/off, whether depth is read, and settings
-# of the track and register nodes it fixes. "paper" is RGBTrack as written (paper sections 4-5): Algorithm 1's
-# binary search, refinement from the last pose, recovery from the filter's rotation and depth with no depth
-# rounds, no mask-area depth nudge, a plain constant-velocity filter.
+# of the track, kalman and register nodes it fixes. "paper" is RGBTrack as written (paper sections 4-5):
+# Algorithm 1's binary search, refinement from the last pose, recovery from the filter's rotation and depth
+# with no depth rounds, no mask-area depth, a plain constant-velocity filter with isotropic noise.
 MODES = {
     "rgbtrack": {"input": "zero", "recovery": True, "depth": False},
     "paper": {"input": "zero", "recovery": True, "depth": False,
-              "track": {"start": "last", "area_depth_gain": 0.0, "recovery_depth_rounds": 0, "coast_z_damping": 1.0},
+              "track": {"start": "last", "area_depth": False, "recovery_depth_rounds": 0,
+                        "recovery_depth": "prediction", "coast_z_damping": 1.0, "output": "refined",
+                        "rotation_check_every": 0},
+              "kalman": {"r_depth_rel": None},
               "register": {"method": "binary_search"}},
     "last_depth": {"input": "last_depth", "recovery": True, "depth": False},
     "no_recovery": {"input": "zero", "recovery": False, "depth": False},
@@ -49,11 +52,13 @@ SCALE_MODES = ("none", "depth", "distance", "size")
 
 
 def build_estimator(cfg: DictConfig, inp: TrackInput, scale: float = 1.0, renderer=None) -> PoseEstimator:
-    """The bundle's networks and a renderer for the sequence's mesh (scaled by ``scale``); ``renderer``: one
-    to reuse (its meshes are replaced), else a new one of cfg.renderer's backend."""
-    obj = load_object(inp.mesh_path, units=inp.units, scale=scale)
-    return PoseEstimator.from_bundle(cfg.bundle, [obj], renderer=renderer or cfg.renderer.backend,
-                                     device=str(cfg.device), untrained=value(cfg, "untrained", bool))
+    """The bundle's networks and a renderer for the sequence's meshes (scaled by ``scale``), object i of the
+    estimator being ``inp.objects[i]``; ``renderer``: one to reuse (its meshes are replaced), else a new one
+    of cfg.renderer's backend."""
+    objs = [load_object(o.mesh_path, units=o.units, scale=scale) for o in inp.objects]
+    return PoseEstimator.from_bundle(cfg.bundle, objs, renderer=renderer or cfg.renderer.backend,
+                                     device=str(cfg.device), untrained=value(cfg, "untrained", bool),
+                                     precision=str(cfg.precision), batch_size=value(cfg, "batch_size", int))
 
 
 def _mode(mode: str) -> dict:
@@ -69,15 +74,16 @@ def registrar(cfg: DictConfig, estimator: PoseEstimator, mode: str = "rgbtrack")
                                       **_mode(mode).get("register", {})))
 
 
-def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str) -> Tracker:
-    """A tracker for object 0 of ``estimator`` set up by the track config and a mode (``MODES``)."""
+def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str, obj: int = 0) -> Tracker:
+    """A tracker for object ``obj`` of ``estimator`` (``inp.objects[obj]``) set up by the track config and a
+    mode (``MODES``)."""
     m = _mode(mode)
     settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"],
                      **m.get("track", {}))
     mt_cfg = plain(cfg.mask_tracker)
     mask_tracker = make_mask_tracker(mt_cfg.pop("kind"), **mt_cfg) if settings.recovery else None
-    return Tracker(estimator, 0, inp.K, inp.first_mask.shape, registrar=registrar(cfg, estimator, mode),
-                   mask_tracker=mask_tracker, kalman=PoseKalman(**plain(cfg.kalman)),
+    return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
+                   mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
                    thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
 
 
@@ -87,24 +93,37 @@ def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:
             "score": "" if res.score is None else f"{res.score:.4f}", "mask_area": res.mask_area,
             "center_px": "" if chk is None or chk.center_px is None else f"{chk.center_px:.1f}",
             "area_gap": "" if chk is None or chk.area_gap is None else f"{chk.area_gap:.3f}",
-            "reasons": "" if chk is None else "|".join(chk.reasons), "seconds": f"{dt:.4f}",
+            "reasons": "" if chk is None else "|".join(chk.reasons), "area_depth": int(res.area_depth),
+            "rotation_switch": int(res.rotation_switch), "seconds": f"{dt:.4f}",
             "times": ";".join(f"{k}={v:.4f}" for k, v in res.times.items())}
 
 
 def run_sequence(tracker: Tracker, inp: TrackInput, out: TrackOutput, use_depth: bool, overlay: bool = False,
                  video: bool = False, progress: bool = True,
                  on_frame: Callable[[int, FrameResult, Tracker], None] | None = None) -> dict:
-    """Track every frame of ``inp`` into ``out``; -> the summary (also summary.json).
+    """Track one object (``inp.objects[tracker.obj]``) through every frame of ``inp`` into ``out``; -> the
+    summary (also summary.json). See ``run_objects``."""
+    return run_objects([tracker], inp, [out], use_depth, overlay, video, progress, on_frame)[0]
 
-    Each frame's pose and log row are written as it is tracked, so an interrupted run leaves what it did.
-    A frame that cannot be read is a frame with no observation (``Tracker.skip``: the filter's prediction,
-    flagged in the log) and a warning naming the file. on_frame(i, FrameResult, tracker): called after
-    each frame (e.g. to collect results for evaluation).
+
+def run_objects(trackers: list[Tracker], inp: TrackInput, outs: list[TrackOutput], use_depth: bool,
+                overlay: bool = False, video: bool = False, progress: bool = True,
+                on_frame: Callable[[int, FrameResult, Tracker], None] | None = None,
+                overlay_out: TrackOutput | None = None) -> list[dict]:
+    """Track every frame of ``inp``, each tracker's object (``inp.objects[tracker.obj]``, sharing one
+    estimator) into its own output folder; -> their summaries (also each folder's summary.json).
+
+    The objects' refinements of a frame run as one network batch (``track_all``). Each frame's poses and log
+    rows are written as they are tracked, so an interrupted run leaves what it did. A frame that cannot be
+    read is a frame with no observation (``Tracker.skip``: the filter's prediction, flagged in the log) and a
+    warning naming the file. Overlays draw every object into ``overlay_out`` (default: the first folder).
+    on_frame(i, FrameResult, tracker): called after each frame and object (e.g. to collect results).
     """
     if use_depth and inp.depth(0) is None:
         raise RgbtrackError(f"{inp.name}: mode=depth needs depth images (depth/ folder)")
-    bounds = tracker.model.mesh.bounds + tracker.model.offset  # the box in the user's mesh frame
-    results, frames_out = [], []
+    overlay_out = overlay_out or outs[0]
+    bounds = [tr.model.mesh.bounds + tr.model.offset for tr in trackers]  # the boxes in the user's mesh frames
+    results, frames_out = [[] for _ in trackers], [[] for _ in trackers]
     writer = None
     t_all = time.perf_counter()
     try:
@@ -120,37 +139,43 @@ def run_sequence(tracker: Tracker, inp: TrackInput, out: TrackOutput, use_depth:
                 rgb = depth = None
             t0 = time.perf_counter()
             if i == 0:
-                res = tracker.register(rgb, inp.first_mask, depth)
+                res = [tr.register(rgb, inp.objects[tr.obj].first_mask, depth) for tr in trackers]
             else:
-                res = tracker.skip() if rgb is None else tracker.track(rgb, depth)
-            dt = time.perf_counter() - t0
-            out.write_pose(stem, res.T_cam_obj)
-            out.log_frame(_log_row(i, stem, res, dt))
-            score = res.score if res.score is not None else (0.0 if res.predicted else 1.0)
-            results.append(BopResult(inp.scene_id, inp.im_id(i), inp.obj_id, score, res.T_cam_obj[:3, :3],
-                                     res.T_cam_obj[:3, 3], dt))
+                res = [tr.skip() for tr in trackers] if rgb is None else track_all(trackers, rgb, depth)
+            dt = (time.perf_counter() - t0) / len(trackers)
+            img = rgb
+            for k, (tr, r, out) in enumerate(zip(trackers, res, outs, strict=True)):
+                obj = inp.objects[tr.obj]
+                out.write_pose(stem, r.T_cam_obj)
+                out.log_frame(_log_row(i, stem, r, dt))
+                score = r.score if r.score is not None else (0.0 if r.predicted else 1.0)
+                results[k].append(BopResult(inp.scene_id, inp.im_id(i), obj.obj_id, score, r.T_cam_obj[:3, :3],
+                                            r.T_cam_obj[:3, 3], dt))
+                frames_out[k].append((r.state, dt))
+                if (overlay or video) and rgb is not None:
+                    name = f"{obj.name} " if len(trackers) > 1 else ""
+                    img = draw_pose(img, r.T_cam_obj, inp.K, bounds[k], r.state.value,
+                                    f"{stem} {name}{r.state.value}{' (predicted)' if r.predicted else ''}", k)
+                if on_frame is not None:
+                    on_frame(i, r, tr)
             if (overlay or video) and rgb is not None:
-                img = draw_pose(rgb, res.T_cam_obj, inp.K, bounds, res.state.value,
-                                f"{stem} {res.state.value}{' (predicted)' if res.predicted else ''}")
                 if overlay:
-                    write_image_atomic(out.path("overlay", stem=stem), img)
+                    write_image_atomic(overlay_out.path("overlay", stem=stem), img)
                 if video:
-                    writer = writer or cv2.VideoWriter(str(out.path("video")), cv2.VideoWriter_fourcc(*"mp4v"),
+                    writer = writer or cv2.VideoWriter(str(overlay_out.path("video")), cv2.VideoWriter_fourcc(*"mp4v"),
                                                        30.0, (img.shape[1], img.shape[0]))
                     writer.write(img[..., ::-1])
-            frames_out.append((res.state, dt))
-            if on_frame is not None:
-                on_frame(i, res, tracker)
     finally:
-        out.close_log()
+        summaries = []
+        for out, rs, fr in zip(outs, results, frames_out, strict=True):
+            out.close_log()
+            if rs:  # what was tracked stays readable when a run stops early
+                out.write_bop_results(rs)
+                summaries.append(summarize(inp, fr, time.perf_counter() - t_all))
+                out.write_summary(summaries[-1])
         if writer is not None:
             writer.release()
-        summary = None
-        if results:  # what was tracked stays readable when a run stops early
-            out.write_bop_results(results)
-            summary = summarize(inp, frames_out, time.perf_counter() - t_all)
-            out.write_summary(summary)
-    return summary
+    return summaries
 
 
 def summarize(inp: TrackInput, frames: list[tuple[TrackState, float]], wall: float) -> dict:
@@ -195,15 +220,27 @@ def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple
 
 def run(cfg: DictConfig) -> dict:
     """Track ``cfg.seq`` with ``cfg.bundle`` into ``cfg.out`` (refused when it holds files, unless
-    ``cfg.overwrite``); -> the summary."""
+    ``cfg.overwrite``); -> the summary. Several objects are tracked together, each into ``OUT/<name>/`` (its
+    own ob_in_cam/, log and summary; overlays in OUT); -> {name: summary}."""
     mode = str(cfg.mode)
     use_depth = _mode(mode)["depth"]  # checked before the bundle and the mesh are loaded
-    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh, mask=cfg.mask,
-                     cam_K=cfg.cam_K)
+    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=_files(cfg.mesh),
+                     mask=_files(cfg.mask), cam_K=cfg.cam_K)
+    if len(inp.objects) > 1 and str(cfg.scale.mode) != "none":
+        raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
     est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
-    tracker = build_tracker(cfg, inp, est, mode)
-    out = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool))
+    log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
+    several = len(inp.objects) > 1
+    root = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool), poses=not several)
     if scale is not None:
-        out.write_scale(scale)
-    return run_sequence(tracker, inp, out, use_depth, value(cfg, "overlay", bool),
-                        value(cfg, "video", bool), value(cfg, "progress", bool))
+        root.write_scale(scale)
+    trackers = [build_tracker(cfg, inp, est, mode, k) for k in range(len(inp.objects))]
+    outs = [TrackOutput.create(root.root / o.name) for o in inp.objects] if several else [root]
+    summaries = run_objects(trackers, inp, outs, use_depth, value(cfg, "overlay", bool), value(cfg, "video", bool),
+                            value(cfg, "progress", bool), overlay_out=root)
+    return {o.name: s for o, s in zip(inp.objects, summaries, strict=True)} if several else summaries[0]
+
+
+def _files(v):
+    """A file key's value: None, one path, or a list of paths (several objects)."""
+    return list(v) if isinstance(v, ListConfig) else v

@@ -23,7 +23,7 @@ from rgbtrack.config import yaml_defaults
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.se3 import inv_T, make_T
+from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import MaskTracker
@@ -43,14 +43,23 @@ class TrackSettings:
     ablation: the last pose's rendered depth stands in for the observed depth); recovery: run the mask
     tracker, loss tests and re-registration (off = plain frame-to-frame refinement);
     recovery_hypotheses / recovery_iterations / recovery_depth_rounds: the re-registration around the
-    prediction (depth rounds: see ``Registrar.depth_rounds``);
+    prediction (depth rounds: see ``Registrar.depth_rounds``); recovery_depth: where the recovery hypotheses
+    start, at the "prediction"'s depth (the paper) or at the depth the reappeared "mask"'s area implies;
     score_frames: also score each tracked pose (one more network pass per frame); theta1_ref: theta1 measures
     from the refined pose's projected centre ("estimate", the paper's test) or the filter's ("prediction",
     which never sees a refined pose drift); mask_prior: the 2D tracker searches where the predicted pose's
     silhouette is (its mask then leans on the pose it should check); max_coast_frames: after
     this many frames on the filter alone its velocity is dropped (the pose holds still); coast_z_damping: the
-    factor on the filter's depth velocity per frame it coasts (1 = constant velocity); area_depth_gain: the
-    fraction (in log depth) of the mask-area depth correction applied to each tracked pose (0 = off)."""
+    factor on the filter's depth velocity per frame it coasts (1 = constant velocity);
+    area_depth: fuse the depth the mask's area implies into the filter, as a range measurement of relative
+    std ``area_std``, on frames where the mask is the object's whole silhouette (see ``area_distance``);
+    area_jump: how far log(mask area / rendered area) may move from its last trusted value in one frame
+    (the allowance grows with the square root of the frames since; a faster change is occlusion, not motion);
+    output: the pose reported and refined from, the network's "refined" pose or the "filtered" one;
+    rotation_check_every: every this many tracked frames (0 = never), re-score the pose against
+    ``recovery_hypotheses - 1`` grid rotations more than 30 deg away, each refined at its translation, and
+    take one that passes the loss tests and scores ``rotation_check_margin`` higher (a wrong rotation with a
+    right silhouette passes every loss test)."""
 
     iterations: int = _DEFAULTS["iterations"]
     start: str = _DEFAULTS["start"]
@@ -64,7 +73,13 @@ class TrackSettings:
     mask_prior: bool = _DEFAULTS["mask_prior"]
     max_coast_frames: int = _DEFAULTS["max_coast_frames"]
     coast_z_damping: float = _DEFAULTS["coast_z_damping"]
-    area_depth_gain: float = _DEFAULTS["area_depth_gain"]
+    recovery_depth: str = _DEFAULTS["recovery_depth"]
+    area_depth: bool = _DEFAULTS["area_depth"]
+    area_std: float = _DEFAULTS["area_std"]
+    area_jump: float = _DEFAULTS["area_jump"]
+    output: str = _DEFAULTS["output"]
+    rotation_check_every: int = _DEFAULTS["rotation_check_every"]
+    rotation_check_margin: float = _DEFAULTS["rotation_check_margin"]
 
     def __post_init__(self):
         if self.input not in INPUT_MODES:
@@ -75,8 +90,15 @@ class TrackSettings:
             raise ValueError(f"track iterations must be >= 1, got {self.iterations}")
         if not 0.0 <= self.coast_z_damping <= 1.0:
             raise ValueError(f"track coast_z_damping must be in [0, 1], got {self.coast_z_damping}")
-        if self.theta1_ref not in ("estimate", "prediction"):
-            raise ValueError(f"track theta1_ref must be 'estimate' or 'prediction', got {self.theta1_ref!r}")
+        for key, allowed in [("theta1_ref", ("estimate", "prediction")), ("recovery_depth", ("prediction", "mask")),
+                             ("output", ("refined", "filtered"))]:
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"track {key} must be one of {list(allowed)}, got {getattr(self, key)!r}")
+        for key in ("area_std", "area_jump"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"track {key} must be > 0, got {getattr(self, key)}")
+        if self.rotation_check_every < 0:
+            raise ValueError(f"track rotation_check_every must be >= 0, got {self.rotation_check_every}")
 
 
 @dataclass
@@ -95,6 +117,8 @@ class FrameResult:
     predicted: bool = False
     check: FrameCheck | None = None
     mask_area: int = 0
+    area_depth: bool = False
+    rotation_switch: bool = False
     times: dict[str, float] = field(default_factory=dict)
 
 
@@ -144,6 +168,7 @@ class Tracker:
         self.T: np.ndarray | None = None
         self.last_mask: np.ndarray | None = None  # the 2D tracker's mask of the last frame
         self._coasting = 0  # frames in a row reported from the filter alone
+        self._area_ref: tuple[float, int] | None = None  # (log(mask area / rendered area), frame) last trusted
         self.frame = 0
 
     @property
@@ -171,6 +196,7 @@ class Tracker:
         self.T = reg.T_cam_obj
         self.kf.reset(self.T)
         self.sm.reset()
+        self._area_ref = None
         if self.mask_tracker is not None:
             self.mask_tracker.init(obs.rgb, obs.mask)
             self.last_mask = obs.mask
@@ -262,17 +288,47 @@ class Tracker:
         H, W = self.hw
         return ms.box is not None and ms.box[0] > 1 and ms.box[1] > 1 and ms.box[2] < W - 2 and ms.box[3] < H - 2
 
-    def _area_depth(self, T: np.ndarray, ms, check: FrameCheck) -> np.ndarray:
-        """Nudge z towards the depth at which the render's area equals the mask's (area ~ 1/z^2): RGB-only
-        refinement has no depth anchor, and small z errors would otherwise add up from frame to frame.
-        Only where the mask can be trusted for it: areas already close, mask clear of the image border."""
-        g = self.settings.area_depth_gain
-        if (g <= 0 or ms.area <= 0 or self._render_area <= 0 or check.area_gap is None or check.area_gap > 0.25
-                or not self._clear_of_border(ms)):
-            return T
-        T = T.copy()
-        T[:3, 3] *= (self._render_area / ms.area) ** (0.5 * g)
-        return T
+    def _area_consistent(self, q: float) -> bool:
+        """Whether q = log(mask area / rendered area) is within reach of its last trusted value; if so it
+        becomes the trusted value. Depth errors change q slowly; an occluder entering (or the 2D tracker
+        losing part of the object) changes it faster than the allowance, which grows with the square root of
+        the frames since the last trusted one (the depth error's own random walk)."""
+        if self._area_ref is not None:
+            q_ref, frame = self._area_ref
+            if abs(q - q_ref) > self.settings.area_jump * np.sqrt(self.frame - frame):
+                return False
+        self._area_ref = (q, self.frame)
+        return True
+
+    def area_distance(self, T: np.ndarray, ms, render_area: float, max_gap: float | None = 0.25) -> float | None:
+        """The distance from the camera at which pose T's render would cover the mask's area (area ~ 1/d^2),
+        or None where the mask cannot be taken for the object's whole silhouette: cut by the image border,
+        more than ``max_gap`` (relative) from the render's area (None: any gap, for recovery, where the pose
+        is in doubt), or shrunk or grown faster than motion allows (``_area_consistent``)."""
+        if ms.area <= 0 or render_area <= 0 or not self._clear_of_border(ms):
+            return None
+        q = float(np.log(ms.area / render_area))
+        if (max_gap is not None and abs(q) > np.log1p(max_gap)) or not self._area_consistent(q):
+            return None
+        return float(np.linalg.norm(T[:3, 3])) * float(np.exp(-0.5 * q))
+
+    def _rotation_check(self, obs: Observation, T: np.ndarray, ms) -> tuple[np.ndarray, float, bool]:
+        """Score pose T (4, 4) against grid rotations more than 30 deg from it, refined at its translation;
+        -> (the pose to keep, its score, whether it is an alternative)."""
+        n = self.settings.recovery_hypotheses
+        R_grid = self.registrar.grid(self.obj)
+        far = np.flatnonzero(rotation_angle(R_grid, T[:3, :3]) > np.deg2rad(30.0))
+        pick = far[np.linspace(0, len(far) - 1, min(n - 1, len(far))).round().astype(int)]
+        hyps = make_T(np.concatenate([T[None, :3, :3], R_grid[pick]]), np.broadcast_to(T[:3, 3], (len(pick) + 1, 3)))
+        with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
+        T_h, scores = self.registrar.refine_score(with_mask, self.obj, hyps, self.settings.recovery_iterations)
+        for i in np.argsort(-scores):
+            if i == 0 or scores[i] < scores[0] + self.settings.rotation_check_margin:
+                break
+            if rotation_angle(T_h[i, :3, :3], T_h[0, :3, :3]) > np.deg2rad(30.0) and self._check(
+                    obs, T_h[i], ms, None).ok:
+                return T_h[i], float(scores[i]), True
+        return T, float(scores[0]), False
 
     def _finish(self, obs: Observation, T_ref: np.ndarray | None, T_pred: np.ndarray, pred_centre, ms,
                 timer: _Timer) -> FrameResult:
@@ -294,12 +350,23 @@ class Tracker:
             check = check_frame(ms.area, ms.centre, pred_centre, None, self.th)  # only visibility matters here
             state = self.sm.when_lost(check)
         t = timer("checks", t)
-        T_out, predicted = T_pred, True
+        T_out, predicted, fused, switched = T_pred, True, False, False
         if state == TrackState.TRACKING:
-            T_ref = self._area_depth(T_ref, ms, check)
-            T_out, predicted = T_ref, False
-            self.kf.update(T_ref)
-            if self.settings.score_frames:
+            every = self.settings.rotation_check_every
+            if every and self.frame % every == 0:
+                T_ref, score, switched = self._rotation_check(obs, T_ref, ms)
+                t = timer("rotation_check", t)
+            if switched:
+                self.kf.reset(T_ref)
+            else:
+                self.kf.update(T_ref)
+                # the area's trusted ratio is kept up to date either way: recovery's depth tests rely on it
+                d = self.area_distance(T_ref, ms, self._render_area)
+                if d is not None and self.settings.area_depth:
+                    self.kf.update_range(d, self.settings.area_std * d)
+                    fused = True
+            T_out, predicted = (self.kf.pose if self.settings.output == "filtered" else T_ref), False
+            if self.settings.score_frames and score is None:
                 score = float(self.est.score(obs, self.obj, T_ref[None])[0])
                 timer("networks", t)
         elif state == TrackState.RECOVERING:
@@ -310,18 +377,21 @@ class Tracker:
             if state == TrackState.TRACKING:
                 T_out, predicted = T_rec, False
                 self.kf.reset(T_rec)
+                if self._area_ref is not None and self._area_ref[1] == self.frame and self._render_area > 0:
+                    # recovery trusted this mask for depth: its ratio to the recovered pose's render is the new one
+                    self._area_ref = (float(np.log(ms.area / self._render_area)), self.frame)
         if predicted:
             self._coast(T_pred)
         else:
             self._coasting = 0
         self.T = T_out
         self.frame += 1
-        return self._result(T_out, state, score=score, predicted=predicted, check=check,
-                            mask_area=ms.area, times=timer.times)
+        return self._result(T_out, state, score=score, predicted=predicted, check=check, mask_area=ms.area,
+                            area_depth=fused, rotation_switch=switched, times=timer.times)
 
-    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms) -> np.ndarray:
-        """~``recovery_hypotheses`` poses at the mask centre and the predicted depth: the predicted
-        rotation, the grid rotations nearest to it, and an even spread over the rest of the grid."""
+    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms, z: float | None = None) -> np.ndarray:
+        """~``recovery_hypotheses`` poses at the mask centre and depth z (default the prediction's): the
+        predicted rotation, the grid rotations nearest to it, and an even spread over the rest of the grid."""
         n = self.settings.recovery_hypotheses
         R_grid = self.registrar.grid(self.obj)
         cos = np.einsum("nij,ij->n", R_grid, T_pred[:3, :3])  # trace(R_pred^T R_i): larger = closer
@@ -329,21 +399,31 @@ class Tracker:
         rest = np.setdiff1d(np.arange(len(R_grid)), near)
         spread = rest[np.linspace(0, len(rest) - 1, n - 1 - len(near)).round().astype(int)]
         R = np.concatenate([T_pred[None, :3, :3], R_grid[near], R_grid[spread]])
-        z = float(np.clip(T_pred[2, 3], *self.registrar.settings.z_range))
+        z = float(np.clip(T_pred[2, 3] if z is None else z, *self.registrar.settings.z_range))
         t = backproject(ms.centre[None], np.array([z]), obs.K)[0]
         return make_T(R, np.broadcast_to(t, (len(R), 3)))
 
     def recover(self, obs: Observation, T_pred: np.ndarray, ms) -> tuple[np.ndarray, float]:
-        """Re-register around the prediction: refine and score the recovery hypotheses, then let the mask's
-        area correct their depth as registration does (the prediction's z drifts while tracking is bad);
-        -> (best, score)."""
+        """Re-register around the prediction: refine and score the recovery hypotheses, then, where the
+        reappeared mask is the object's whole silhouette (``area_distance`` against the prediction's render),
+        start them at the depth its area implies (recovery_depth "mask") and let the area correct their depth
+        as registration does (the prediction's z drifts while tracking is bad); -> (best, score)."""
         it = self.settings.recovery_iterations
         with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
-        T, scores = self.registrar.refine_score(with_mask, self.obj, self.recovery_hypotheses(obs, T_pred, ms), it)
-        if not self._clear_of_border(ms):
-            i = int(np.argmax(scores))  # a mask cut by the border says little about depth
+        s = self.settings
+        whole = False
+        z = None
+        if s.recovery_depth == "mask" or s.recovery_depth_rounds:
+            d = self.area_distance(T_pred, ms, float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0]),
+                                   max_gap=None)
+            whole = d is not None
+            if whole and s.recovery_depth == "mask":
+                z = T_pred[2, 3] * d / float(np.linalg.norm(T_pred[:3, 3]))
+        T, scores = self.registrar.refine_score(with_mask, self.obj, self.recovery_hypotheses(obs, T_pred, ms, z), it)
+        if not whole or not s.recovery_depth_rounds:
+            i = int(np.argmax(scores))  # a mask cut by the border or by an occluder says little about depth
             return T[i], float(scores[i])
-        reg = self.registrar.depth_rounds(with_mask, self.obj, T, scores, self.settings.recovery_depth_rounds, it)
+        reg = self.registrar.depth_rounds(with_mask, self.obj, T, scores, s.recovery_depth_rounds, it)
         return reg.T_cam_obj, reg.score
 
 

@@ -14,7 +14,8 @@ import torch
 
 from rgbtrack.models.crops import CropPairs, crop_pairs
 from rgbtrack.models.inputs import pair_inputs
-from rgbtrack.models.refiner import apply_refine
+from rgbtrack.models.precision import autocast, resolve_precision
+from rgbtrack.models.refiner import RefineOutput, apply_refine
 from rgbtrack.render.base import Renderer
 
 
@@ -37,15 +38,19 @@ class CropTarget:
 
 
 class _CropNet:
-    """A network, the renderer that draws its A crops, and how its crop pairs are made (ModelEntry.inputs)."""
+    """A network, the renderer that draws its A crops, and how its crop pairs are made (ModelEntry.inputs).
+
+    precision: what the network's forward pass runs in (``rgbtrack.models.precision``; "auto" resolves for
+    the device); poses and scores come back in float64 / float32 either way."""
 
     def __init__(self, model: torch.nn.Module, renderer: Renderer, inputs: dict,
-                 device: str | torch.device = "cpu", batch_size: int = 64):
+                 device: str | torch.device = "cpu", batch_size: int = 64, precision: str = "fp32"):
         self.model = model
         self.renderer = renderer
         self.inputs = dict(inputs)
         self.device = torch.device(device)
         self.batch_size = batch_size
+        self.precision = resolve_precision(precision, str(self.device))
 
     def crop_inputs(self, target: CropTarget, observed_xyz: bool | None = None
                     ) -> tuple[torch.Tensor, torch.Tensor, CropPairs]:
@@ -77,7 +82,9 @@ class PoseRefiner(_CropNet):
         out_T = np.empty_like(np.asarray(T, np.float64))
         bs, inputs = self.batch_size, self.inputs
         for s in range(0, len(T), bs):
-            out = self.model(A[s : s + bs], B[s : s + bs])
+            with autocast(self.precision, self.device):
+                out = self.model(A[s : s + bs], B[s : s + bs])
+            out = RefineOutput(trans=out.trans.float(), rot=out.rot.float())  # the pose update in fp32
             T_new = apply_refine(torch.as_tensor(T[s : s + bs], dtype=torch.float32, device=self.device), out,
                                  radius[s : s + bs].to(self.device), inputs["rot_rep"], inputs["rot_normalizer"],
                                  inputs["trans_rep"])
@@ -111,5 +118,6 @@ class PoseScorer(_CropNet):
         """Scores (N,) of the target's N hypotheses; higher is better."""
         A, B, _ = self.crop_inputs(target)
         n = len(np.asarray(target.T_cam_obj).reshape(-1, 4, 4))
-        return self.model(A, B, group_size=n, chunk=self.batch_size)[0].float().cpu().numpy()
+        with autocast(self.precision, self.device):
+            return self.model(A, B, group_size=n, chunk=self.batch_size)[0].float().cpu().numpy()
 

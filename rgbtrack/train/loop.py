@@ -12,7 +12,6 @@ import math
 import os
 import random
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import LEGACY_NET, BundleError, ModelEntry, build_net, load_bundle, save_bundle
 from rgbtrack.models.info import count_parameters, describe
+from rgbtrack.models.precision import autocast, resolve_precision
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.tasks import concat_batches, make_batch
 
@@ -215,10 +215,7 @@ class Trainer:
     # ---- one step ---------------------------------------------------------------------------------------
 
     def _autocast(self):
-        if self.hw.precision == "fp32":
-            return nullcontext()
-        dtype = torch.bfloat16 if self.hw.precision == "bf16" else torch.float16
-        return torch.autocast(self.device.type, dtype=dtype)
+        return autocast(self.hw.precision, self.device)
 
     def batch_at(self, step: int):
         """This process's batch of ``step``: seeded rows of the cache (and of the pool, once it has pairs),
@@ -380,21 +377,6 @@ def _plain(x):
     return str(x)
 
 
-def resolve_precision(precision: str, device: str) -> str:
-    """``auto``: bf16 on CUDA GPUs that support it (else fp16), bf16 on AVX-512 CPUs, fp32 on other CPUs.
-
-    On an AVX2-only CPU bf16 autocast is emulated: scripts/bench_train.py timed a RefineNet step at 8.1 s
-    against 0.87 s in fp32, while on an AVX-512 CPU bf16 was about 1.8x faster than fp32.
-    """
-    if precision not in ("auto", "bf16", "fp16", "fp32"):
-        raise TrainError(f"trainer.precision must be auto, bf16, fp16 or fp32, got {precision!r}")
-    if precision != "auto":
-        return precision
-    if device.startswith("cuda"):
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-    return "bf16" if torch.backends.cpu.get_cpu_capability().startswith("AVX512") else "fp32"
-
-
 def init_distributed(hw: Hardware) -> Hardware:
     """Join the torchrun process group (gloo on the CPU, NCCL on CUDA) and pick this process's device."""
     device = hw.device
@@ -417,5 +399,6 @@ def init_distributed(hw: Hardware) -> Hardware:
         threads = max(1, (os.cpu_count() or 1) // world)
     if threads:
         torch.set_num_threads(threads)
-    return Hardware(device=device, precision=resolve_precision(hw.precision, device), distributed=hw.distributed,
+    precision = resolve_precision(hw.precision, device, key="trainer.precision")
+    return Hardware(device=device, precision=precision, distributed=hw.distributed,
                     threads=threads)

@@ -57,7 +57,7 @@ def test_rotation_through_more_than_half_a_turn_does_not_wrap():
 
 
 def test_predict_without_updates_grows_the_covariance():
-    kf = PoseKalman()
+    kf = PoseKalman(r_depth_rel=None)
     kf.reset(_pose([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
     covs = [kf._P.copy()]
     for _ in range(10):
@@ -83,7 +83,7 @@ def test_noisy_measurements_are_smoothed(q_trans, q_rot, max_ratio):
     rng = np.random.default_rng(0)
     sigma_t, sigma_r = 0.005, 0.05
     poses = _constant_motion(300, v=[0.002, 0.0, -0.001], w=[0.0, 0.01, 0.0])
-    kf = PoseKalman(q_trans=q_trans, q_rot=q_rot, r_trans=sigma_t, r_rot=sigma_r)
+    kf = PoseKalman(q_trans=q_trans, q_rot=q_rot, r_trans=sigma_t, r_rot=sigma_r, r_depth_rel=None)
     kf.reset(poses[0])
     err_t, err_r, raw_t, raw_r = [], [], [], []
     for T in poses[1:]:
@@ -156,3 +156,43 @@ def test_damped_depth_velocity_stops_extrapolating_z_but_not_x():
         z.append(kf.predict()[2, 3])
         kf.damp_velocity((1.0, 1.0, 0.5))
     assert z[-1] - z[0] < 2 * v0[2]
+
+
+def test_depth_is_trusted_less_than_where_the_object_is_seen():
+    """With r_depth_rel, a measurement that moves the object along its viewing ray pulls the estimate less
+    than one that moves it across by as much; the isotropic filter pulls both alike."""
+    t0 = np.array([0.1, 0.0, 0.5])
+    ray = t0 / np.linalg.norm(t0)
+    across = np.cross(ray, [0.0, 1.0, 0.0])
+    pulls = {}
+    for r_depth_rel in (None, 0.04):
+        kf = PoseKalman(r_depth_rel=r_depth_rel)
+        for name, d in (("along", ray), ("across", across)):
+            kf.reset(make_T(np.eye(3), t0))
+            kf.predict()
+            T_f = kf.update(make_T(np.eye(3), t0 + 0.01 * d))
+            pulls[r_depth_rel, name] = float((T_f[:3, 3] - t0) @ d) / 0.01
+    assert pulls[None, "along"] == pytest.approx(pulls[None, "across"])
+    assert pulls[0.04, "along"] < 0.7 * pulls[0.04, "across"]
+    np.testing.assert_allclose(PoseKalman(r_depth_rel=0.04).translation_cov(t0) @ ray,
+                               (0.04 * np.linalg.norm(t0)) ** 2 * ray)
+
+
+def test_a_range_measurement_moves_the_object_along_its_ray_only():
+    kf = PoseKalman()
+    t0 = np.array([0.1, -0.05, 0.5])
+    kf.reset(make_T(np.eye(3), t0))
+    kf.predict()
+    d0 = np.linalg.norm(t0)
+    T_f = kf.update_range(1.2 * d0, std=1e-4)  # a near-exact cue: the object is 20 % farther
+    t = T_f[:3, 3]
+    np.testing.assert_allclose(t[:2] / t[2], t0[:2] / t0[2], atol=1e-9)  # seen where it was
+    assert np.linalg.norm(t) == pytest.approx(1.2 * d0, rel=1e-3)
+    kf.reset(make_T(np.eye(3), t0))
+    kf.predict()
+    half = np.linalg.norm(kf.update_range(1.2 * d0, std=0.04 * d0)[:3, 3])
+    assert d0 < half < 1.2 * d0  # a cue as noisy as the measurement itself moves it part of the way
+    with pytest.raises(ValueError, match="range"):
+        kf.update_range(-1.0, 0.01)
+    with pytest.raises(ValueError, match="r_depth_rel"):
+        PoseKalman(r_depth_rel=0.0)

@@ -115,11 +115,14 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
     paper = pipeline.build_tracker(cfg, inp, est, "paper")
     assert paper.registrar.settings.method == "binary_search"
     s = paper.settings
-    assert (s.start, s.area_depth_gain, s.recovery_depth_rounds, s.coast_z_damping, s.recovery, s.input) == (
-        "last", 0.0, 0, 1.0, True, "zero")
+    assert (s.start, s.area_depth, s.recovery_depth_rounds, s.recovery_depth, s.coast_z_damping, s.output,
+            s.rotation_check_every, s.recovery, s.input) == (
+        "last", False, 0, "prediction", 1.0, "refined", 0, True, "zero")
+    assert paper.kf.r_depth_rel is None  # isotropic measurement noise
     default = pipeline.build_tracker(cfg, inp, est, "rgbtrack")
     assert default.registrar.settings.method == "area_search" and default.settings.start == "prediction"
     assert default.settings.coast_z_damping < 1.0 and not default.settings.mask_prior
+    assert default.settings.area_depth and default.kf.r_depth_rel > 0
     assert s.theta1_ref == default.settings.theta1_ref == "estimate"
     summary = pipeline.run(cfg)
     assert summary["frames"] == 44

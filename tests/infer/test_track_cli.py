@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from rgbtrack.cli import SHIPPED_BUNDLE
+from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import read_pose
+from rgbtrack.errors import RgbtrackError
+from rgbtrack.infer.pipeline import run
 from tests.conftest import run_cli
 
 
@@ -104,44 +106,61 @@ def _error(seq, tmp_path, *extra):
     return lines[-1]
 
 
+def _run_error(seq, tmp_path, *extra) -> str:
+    """The error ``python -m rgbtrack.track`` would print, raised in this process (the CLI's one-line printing
+    is checked by test_bad_input_gives_one_clear_line); these all fail before any rendering."""
+    args = {"seq": seq, "bundle": SHIPPED_BUNDLE, "out": tmp_path / "o", "units": "m", "progress": "false"}
+    args.update(a.split("=", 1) for a in extra)
+    with pytest.raises(RgbtrackError) as e:
+        run(compose("track", [f"{k}={v}" for k, v in args.items()]))
+    assert "\n" not in str(e.value)
+    return str(e.value)
+
+
 @pytest.mark.slow
 def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     (broken_seq / "cam_K.txt").rename(broken_seq / "K.bak")
-    assert "cam_K.txt: intrinsics missing" in _error(broken_seq, tmp_path)
+    assert "cam_K.txt: intrinsics missing" in _error(broken_seq, tmp_path)  # through the CLI: one line
     (broken_seq / "K.bak").rename(broken_seq / "cam_K.txt")
     good_K = (broken_seq / "cam_K.txt").read_text()
     (broken_seq / "cam_K.txt").write_text("1000 0 960\n0 1000 540\n0 0 1\n")  # K of a 1920x1080 camera
-    assert "cam_K.txt: principal point cx=960.0 is far outside the 640x480 image" in _error(broken_seq, tmp_path)
+    assert "cam_K.txt: principal point cx=960.0 is far outside the 640x480 image" in _run_error(broken_seq, tmp_path)
     (broken_seq / "cam_K.txt").write_text(good_K)
 
     mask = broken_seq / "masks" / "000000.png"
     good = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)
     cv2.imwrite(str(mask), cv2.resize(good, (320, 240)))
-    assert "mask is 320x240 but the frames are 640x480" in _error(broken_seq, tmp_path)
+    assert "mask is 320x240 but the frames are 640x480" in _run_error(broken_seq, tmp_path)
     cv2.imwrite(str(mask), np.zeros_like(good))
-    assert "first-frame mask is empty" in _error(broken_seq, tmp_path)
+    assert "first-frame mask is empty" in _run_error(broken_seq, tmp_path)
     cv2.imwrite(str(mask), np.full_like(good, 255))  # a whole-image placeholder
-    assert "first-frame mask covers 100% of the image" in _error(broken_seq, tmp_path)
+    assert "first-frame mask covers 100% of the image" in _run_error(broken_seq, tmp_path)
     frame = np.zeros_like(good)
     frame[0, :] = frame[-1, :] = frame[:, 0] = frame[:, -1] = 255  # an inverted mask's outline
     cv2.imwrite(str(mask), frame)
-    assert "first-frame mask touches all four image borders" in _error(broken_seq, tmp_path)
+    assert "first-frame mask touches all four image borders" in _run_error(broken_seq, tmp_path)
     cv2.imwrite(str(mask), good)
 
-    assert "declared units 'mm' give a 0.000114 m object" in _error(broken_seq, tmp_path, "units=mm")
+    assert "declared units 'mm' give a 0.000114 m object" in _run_error(broken_seq, tmp_path, "units=mm")
     # A plausible mesh, but 8 times the size of what the bundle was trained on.
     big = trimesh.load(broken_seq / "mesh" / "box.obj", force="mesh")
     big.apply_scale(8.0)
     big.export(tmp_path / "big.ply")
-    assert "far from the objects" in _error(broken_seq, tmp_path, f"mesh={tmp_path / 'big.ply'}")
+    assert "far from the objects" in _run_error(broken_seq, tmp_path, f"mesh={tmp_path / 'big.ply'}")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
+    assert "corrupt or truncated bundle" in _run_error(broken_seq, tmp_path, f"bundle={bad}")
+    second = mask.with_name("second.png")
+    shutil.copy(mask, second)
+    box = broken_seq / "mesh" / "box.obj"
+    assert "recovers one object's scale" in _run_error(broken_seq, tmp_path, f"mask=[{mask},{second}]",
+                                                       f"mesh=[{box},{box}]", "scale.mode=size", "scale.diameter=0.1")
+    second.unlink()
     # 3 times the size: tracked (a scanned mesh may be in other units), with a warning naming the way out
     big.apply_scale(3.0 / 8.0)
     big.export(tmp_path / "big3.ply")
     warned = _track(broken_seq, tmp_path / "o3", f"mesh={tmp_path / 'big3.ply'}", "mode=no_recovery")
     assert "is 3.0x the objects" in warned.stderr and "scale.mode=depth|distance|size" in warned.stderr
-    bad = tmp_path / "bad.pt"
-    bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
-    assert "corrupt or truncated bundle" in _error(broken_seq, tmp_path, f"bundle={bad}")
     assert "mode=depth needs depth" in _error(broken_seq, tmp_path, "mode=depth")
 
 
@@ -170,3 +189,41 @@ def test_sensitivity_probe_perturbs_only_frame_0_and_reports_where_runs_part(box
     bad = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}"], capture_output=True,
                          text=True, cwd=REPO)
     assert bad.returncode != 0 and "bundle= is required" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow
+def test_track_follows_several_objects_each_into_its_own_folder(box_data, box_seq, tmp_path):
+    """masks/000000_<name>.png with mesh/<name>.obj: the objects are tracked together (one network batch a
+    frame) into OUT/<name>/, each with its own poses, log and summary, the overlay drawing both. The two
+    objects here are the box under two names, so each must get the pose the one-object run gets."""
+    src = box_data / "sequences" / "000000"
+    one, seq = tmp_path / "one", tmp_path / "two"
+    for d in (one, seq):
+        (d / "rgb").mkdir(parents=True)
+        (d / "masks").mkdir()
+        for i in range(6):
+            shutil.copy(src / "rgb" / f"{i:06d}.png", d / "rgb")
+        shutil.copy(src / "cam_K.txt", d)
+    shutil.copytree(src / "mesh", one / "mesh")
+    shutil.copy(src / "masks" / "000000.png", one / "masks")
+    (seq / "mesh").mkdir()
+    mesh = next((src / "mesh").glob("*.obj"))
+    for name in ("left", "right"):
+        shutil.copy(src / "masks" / "000000.png", seq / "masks" / f"000000_{name}.png")
+        for f in (src / "mesh").iterdir():  # the .obj with its material and texture
+            shutil.copy(f, seq / "mesh" / (f"{name}.obj" if f == mesh else f.name))
+    _track(seq, tmp_path / "out", "overlay=true")
+    _track(one, tmp_path / "one_out")
+    for name in ("left", "right"):
+        poses = sorted((tmp_path / "out" / name / "ob_in_cam").glob("*.txt"))
+        assert [p.stem for p in poses] == [f"{i:06d}" for i in range(6)]
+        assert (tmp_path / "out" / name / "summary.json").is_file()
+        for p in poses:
+            np.testing.assert_allclose(read_pose(p), read_pose(tmp_path / "one_out" / "ob_in_cam" / p.name), atol=1e-4)
+    assert len(list((tmp_path / "out" / "overlay").glob("*.png"))) == 6
+    assert not (tmp_path / "out" / "ob_in_cam").exists()
+    err = _error(seq, tmp_path, f"mask=[{seq / 'masks' / '000000_left.png'},{seq / 'masks' / '000000_right.png'}]",
+                 f"mesh=[{seq / 'mesh' / 'left.obj'}]")
+    assert "2 masks but 1 meshes" in err
+    (seq / "mesh" / "right.obj").unlink()
+    assert "right.obj: mesh missing" in _error(seq, tmp_path)

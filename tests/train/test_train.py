@@ -18,13 +18,15 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.geometry.se3 import rotation_angle
 from rgbtrack.models.bundle import build_net, load_bundle, weights_digest
+from rgbtrack.models.precision import resolve_precision
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
 from rgbtrack.render import make_renderer
 from rgbtrack.train.build import cache_spec, task_from_config
-from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, resolve_precision
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer
 from rgbtrack.train.samples import cache_renderer, load_cache, split_scenes
 from rgbtrack.train.tasks import make_batch
 from rgbtrack.train.unroll import UnrollPool, UnrollSpec
@@ -448,8 +450,8 @@ def test_auto_precision_uses_bf16_only_on_avx512_cpus(monkeypatch, capability, e
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
     assert resolve_precision("auto", "cpu") == expected
     assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
-    with pytest.raises(TrainError, match="precision"):
-        resolve_precision("half", "cpu")
+    with pytest.raises(RgbtrackError, match="trainer.precision"):
+        resolve_precision("half", "cpu", key="trainer.precision")
 
 
 def test_the_shipped_bundles_training_config_still_builds_its_tasks():
