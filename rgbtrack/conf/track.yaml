@@ -42,8 +42,8 @@ track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and 
   start: prediction
   recovery_hypotheses: 20
   recovery_iterations: 1
-  recovery_depth_rounds: 2
-  recovery_depth: mask  # recovery hypotheses at the depth the reappeared mask's area implies (prediction = the paper)
+  recovery_depth_rounds: 0   # area depth rounds after recovery (2 measured worse on held-out sequences: docs/results.md)
+  recovery_depth: prediction # recovery hypotheses at the predicted depth (the paper), or "mask": the reappeared mask's area
   score_frames: false
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
   mask_prior: false     # true: the 2D tracker searches around the predicted pose's silhouette (then not independent)

@@ -222,8 +222,8 @@ def test_track_follows_several_objects_each_into_its_own_folder(box_data, box_se
             np.testing.assert_allclose(read_pose(p), read_pose(tmp_path / "one_out" / "ob_in_cam" / p.name), atol=1e-4)
     assert len(list((tmp_path / "out" / "overlay").glob("*.png"))) == 6
     assert not (tmp_path / "out" / "ob_in_cam").exists()
-    err = _error(seq, tmp_path, f"mask=[{seq / 'masks' / '000000_left.png'},{seq / 'masks' / '000000_right.png'}]",
-                 f"mesh=[{seq / 'mesh' / 'left.obj'}]")
+    err = _run_error(seq, tmp_path, f"mask=[{seq / 'masks' / '000000_left.png'},{seq / 'masks' / '000000_right.png'}]",
+                     f"mesh=[{seq / 'mesh' / 'left.obj'}]")
     assert "2 masks but 1 meshes" in err
     (seq / "mesh" / "right.obj").unlink()
-    assert "right.obj: mesh missing" in _error(seq, tmp_path)
+    assert "right.obj: mesh missing" in _run_error(seq, tmp_path)

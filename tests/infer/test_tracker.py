@@ -136,11 +136,12 @@ def test_the_mask_area_is_a_depth_only_where_it_can_be_the_whole_silhouette(esti
 def test_a_partial_occlusion_does_not_send_the_depth_away(estimator, box_seq, box_object, first_registration):
     """A grey bar over the right half of the object (and the image) for 6 frames: the 2D tracker loses the
     object, then finds its visible half. That shrunken mask is not the whole silhouette, so neither tracking
-    nor recovery takes depth from it, and z stays within 5 %; with the area-change test off
-    (area_jump=100), recovery reads the half mask as the object moving away."""
+    nor recovery (here with its mask-area depth on) takes depth from it, and z stays within 5 %; with the
+    area-change test off (area_jump=100), recovery reads the half mask as the object moving away."""
     z_err = {}
-    for name, kw in (("gated", {}), ("ungated", {"area_jump": 100.0})):
-        tr = _tracker(estimator, box_seq, first_registration, **kw)
+    for name, jump in (("gated", 0.06), ("ungated", 100.0)):
+        tr = _tracker(estimator, box_seq, first_registration, area_jump=jump, recovery_depth="mask",
+                      recovery_depth_rounds=2)
         tr.register(box_seq.rgb(0), box_seq.mask(0))
         assert any([tr.track(box_seq.rgb(i)).area_depth for i in range(1, 4)])  # fused while the mask is whole
         fused, z_err[name] = [], []
