@@ -122,7 +122,8 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
     default = pipeline.build_tracker(cfg, inp, est, "rgbtrack")
     assert default.registrar.settings.method == "area_search" and default.settings.start == "prediction"
     assert default.settings.coast_z_damping < 1.0 and not default.settings.mask_prior
-    assert default.settings.area_depth and default.kf.r_depth_rel > 0 and default.settings.recovery_depth == "prediction"
+    assert default.settings.area_depth and default.kf.r_depth_rel > 0
+    assert default.settings.recovery_depth == "prediction"
     assert s.theta1_ref == default.settings.theta1_ref == "estimate"
     summary = pipeline.run(cfg)
     assert summary["frames"] == 44
