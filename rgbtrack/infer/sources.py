@@ -176,6 +176,9 @@ def _demo_objects(seq: DemoSequence, rgb0: np.ndarray, units: str, mesh: list[st
         if mesh_path is None:
             raise InputError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
         return [TrackObject(seq_dir.name, _check_mask(_read_mask(mask_path), rgb0, mask_path), mesh_path, units, 1)]
+    if mesh:
+        raise InputError(f"{seq_dir}: mesh= names one mesh but the folder has {len(named)} objects "
+                         f"({DEMO_PATHS['object_mask'].format(stem=first, name='<name>')}); give mask=[...] mesh=[...]")
     prefix = len(f"{first}_")
     names = [p.stem[prefix:] for p in named]
     meshes = [seq_dir / DEMO_PATHS["object_mesh"].format(name=n) for n in names]

@@ -225,5 +225,6 @@ def test_track_follows_several_objects_each_into_its_own_folder(box_data, box_se
     err = _run_error(seq, tmp_path, f"mask=[{seq / 'masks' / '000000_left.png'},{seq / 'masks' / '000000_right.png'}]",
                      f"mesh=[{seq / 'mesh' / 'left.obj'}]")
     assert "2 masks but 1 meshes" in err
+    assert "mesh= names one mesh but the folder has 2 objects" in _run_error(seq, tmp_path, f"mesh={mesh}")
     (seq / "mesh" / "right.obj").unlink()
     assert "right.obj: mesh missing" in _run_error(seq, tmp_path)
