@@ -304,7 +304,8 @@ class Tracker:
         """The distance from the camera at which pose T's render would cover the mask's area (area ~ 1/d^2),
         or None where the mask cannot be taken for the object's whole silhouette: cut by the image border,
         more than ``max_gap`` (relative) from the render's area (None: any gap, for recovery, where the pose
-        is in doubt), or shrunk or grown faster than motion allows (``_area_consistent``)."""
+        is in doubt), or shrunk or grown faster than motion allows (``_area_consistent``). A mask it trusts
+        becomes the reference the next frames are compared with."""
         if ms.area <= 0 or render_area <= 0 or not self._clear_of_border(ms):
             return None
         q = float(np.log(ms.area / render_area))
