@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-from omegaconf import DictConfig, ListConfig
+from omegaconf import DictConfig
 from tqdm import tqdm
 
 from rgbtrack.config import build, plain, value
@@ -224,8 +224,8 @@ def run(cfg: DictConfig) -> dict:
     own ob_in_cam/, log and summary; overlays in OUT); -> {name: summary}."""
     mode = str(cfg.mode)
     use_depth = _mode(mode)["depth"]  # checked before the bundle and the mesh are loaded
-    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=_files(cfg.mesh),
-                     mask=_files(cfg.mask), cam_K=cfg.cam_K)
+    inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh, mask=cfg.mask,
+                     cam_K=cfg.cam_K)
     if len(inp.objects) > 1 and str(cfg.scale.mode) != "none":
         raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
     est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
@@ -239,8 +239,3 @@ def run(cfg: DictConfig) -> dict:
     summaries = run_objects(trackers, inp, outs, use_depth, value(cfg, "overlay", bool), value(cfg, "video", bool),
                             value(cfg, "progress", bool), overlay_out=root)
     return {o.name: s for o, s in zip(inp.objects, summaries, strict=True)} if several else summaries[0]
-
-
-def _files(v):
-    """A file key's value: None, one path, or a list of paths (several objects)."""
-    return list(v) if isinstance(v, ListConfig) else v

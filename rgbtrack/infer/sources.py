@@ -141,7 +141,8 @@ def _read_mask(path: Path) -> np.ndarray:
 
 
 def _as_list(files) -> list[str]:
-    """A config value naming one file or several (a list) -> their paths as strings; [] for none."""
+    """A config value naming one file or several (a list, or Hydra's ListConfig) -> their paths as strings;
+    [] for none."""
     if not files:
         return []
     return [str(files)] if isinstance(files, (str, Path)) else [str(f) for f in files]
