@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up rgbtrack on a fresh Debian/Ubuntu machine: headless GL libraries, a venv, torch, the project.
-#   bash scripts/setup.sh            # CPU torch (default)
+#   bash scripts/setup.sh            # CPU torch (default), with the optional SAM2 adapter (SAM2=0: without)
 #   TORCH_SPEC="torch==2.13.0" TORCH_INDEX=https://download.pytorch.org/whl/cu126 bash scripts/setup.sh   # CUDA
 # Idempotent: rerunning it only installs what is missing.
 set -euo pipefail
@@ -36,5 +36,12 @@ fi
 # pyrender pins PyOpenGL==3.1.0, whose EGL module lacks EGLDeviceEXT that MuJoCo's EGL backend needs;
 # 3.1.10 works for both (pip reports the pin as a conflict; it is expected).
 "$VENV/bin/python" -m pip install -q "PyOpenGL==3.1.10" 2>&1 | grep -v "pyrender 0.1.45 requires PyOpenGL" || true
+# The SAM2 adapter (mask_tracker.kind=sam2) and its test; SAM2=0 skips it. sam2 goes in without its
+# dependencies: the PyPI torchvision it names needs a CUDA torch, and its video predictor does not use it
+# (iopath it does). Without CUDA there is no extension to build, but its setup.py imports torch.
+if [ "${SAM2:-1}" = 1 ]; then
+  "$VENV/bin/python" -m pip install -q setuptools wheel "iopath>=0.1.10"
+  SAM2_BUILD_CUDA=0 "$VENV/bin/python" -m pip install -q --no-build-isolation --no-deps "sam2==1.1.0"
+fi
 "$VENV/bin/python" -c "import rgbtrack.render.egl as e; e.check_gl()"
 echo "setup: ok ($VENV)"

@@ -73,7 +73,10 @@ scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on t
   distance: null    # metres from the camera to the object centre in the first frame
   diameter: null    # the object's true diameter, metres
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
-  kind: color       # color (offline default) | sam2 | xmem (give checkpoint=PATH, sam2 also model_cfg=NAME)
+  kind: color       # color (offline default) | sam2 | xmem
+  checkpoint: null  # sam2, xmem: the weights file (e.g. sam2.1_hiera_small.pt)
+  model_cfg: null   # sam2: its config in the sam2 package (e.g. configs/sam2.1/sam2.1_hiera_s.yaml)
+  overrides: []     # sam2: Hydra overrides of that config, faster on a CPU: "mask_tracker.overrides=['++model.image_size=512']"
 
 hydra:
   run:

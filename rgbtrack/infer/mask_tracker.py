@@ -9,20 +9,29 @@ Kinds (``make_mask_tracker``):
 
 - ``color`` (default): colour histograms of the object and its surroundings; offline, no weights, about 2 ms
   a 640x480 frame on one core.
-- ``sam2``, ``xmem``: adapters of the SAM2 video predictor and of XMem. They need their packages and
-  checkpoints, which this project does not install, so they are untested here.
+- ``sam2``: an adapter of the SAM2 video predictor (the optional ``sam2`` extra; real checkpoints are the
+  user's). Its plumbing is tested with a small randomly initialised model built from sam2's own config.
+- ``xmem``: an adapter of XMem, which is not a pip package: untested here.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import functools
 import importlib
+import importlib.util
+import pickle
 import tempfile
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.masks import mask_box
 
 # 8-bit conversions from RGB and the number of values of each channel after it (OpenCV's 8-bit hue is 0..179).
@@ -40,7 +49,7 @@ _IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 Box = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, end-exclusive
 
 
-class MaskTrackerError(RuntimeError):
+class MaskTrackerError(RgbtrackError):
     """A mask tracker that cannot be built: missing package or checkpoint (one-line message naming it)."""
 
 
@@ -85,7 +94,8 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
 
 def _normalised(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 -> (3, H, W) float32 with the ImageNet mean and std."""
-    return ((rgb.astype(np.float32) / 255 - _IMAGENET_MEAN) / _IMAGENET_STD).transpose(2, 0, 1)
+    scaled = (rgb / 255.0).astype(np.float32)  # sam2's loader's order of operations: the same bits as its input
+    return ((scaled - _IMAGENET_MEAN) / _IMAGENET_STD).transpose(2, 0, 1)
 
 
 class MaskTracker(ABC):
@@ -474,56 +484,114 @@ class _LatestFrames:
         return self.count
 
 
+@contextlib.contextmanager
+def _own_hydra(config_module: str):
+    """Hydra's global state set up for ``config_module``'s configs, and put back as it was on exit.
+
+    sam2 composes its model configs from that global state, which a running Hydra app (``rgbtrack.track``)
+    already holds with its own config path; Hydra refuses a second initialisation.
+    """
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.initialize import get_gh_backup, restore_gh_from_backup
+    from hydra.version import VersionBase
+
+    backup, base = get_gh_backup(), copy.copy(VersionBase.instance())
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module(config_module, version_base="1.2"):  # what sam2 initialises itself with
+            yield
+    finally:
+        restore_gh_from_backup(backup)
+        VersionBase.set_instance(base)
+
+
 class Sam2MaskTracker(MaskTracker):
     """The SAM2 video predictor (``sam2.build_sam.build_sam2_video_predictor``), fed one frame at a time.
 
-    UNTESTED: the ``sam2`` package and its checkpoints cannot be installed on the machine this was written on;
-    the wiring follows the facebookresearch/sam2 sources (``init_state``, ``add_new_mask``,
-    ``propagate_in_video``). sam2 has no streaming API (its issues #134 and #388): ``init_state`` reads a
-    folder of JPEG frames, so frame 0 goes through one, and each later frame is appended to the state's
-    ``images`` / ``num_frames`` before ``propagate_in_video`` runs on that frame alone. Only the first and the
-    newest frame are kept (SAM2's memory holds encoded features, not frames). The prior is not used: SAM2
-    tracks from its own memory of the image.
+    sam2 has no streaming API (its issues #134 and #388): ``init_state`` reads a folder of JPEG frames. Frame
+    0 goes through one to create the state; each frame's tensor is then prepared as sam2's own loader
+    prepares it (a bicubic resize to the model's square input, the ImageNet normalisation), appended to the
+    state, and ``propagate_in_video`` runs on that frame alone. Only the first and the newest frame are kept,
+    and the memory bank is pruned to the frames the model can still attend to, so a long video does not grow
+    the state. The prior is not used: SAM2 tracks from its own memory of the image.
+
+    Install: ``pip install iopath && SAM2_BUILD_CUDA=0 pip install --no-build-isolation --no-deps sam2``
+    (sam2's torchvision dependency is not used by the video predictor, and the PyPI torchvision needs CUDA
+    torch; without sam2's CUDA extension its hole filling is off).
 
     Args:
-        checkpoint: e.g. ``sam2.1_hiera_small.pt``.
+        checkpoint: e.g. ``sam2.1_hiera_small.pt`` (a dict whose ``"model"`` is the state dict).
         model_cfg: its config name in the sam2 package, e.g. ``configs/sam2.1/sam2.1_hiera_s.yaml``.
         device: torch device.
+        overrides: Hydra overrides of that config, e.g. ``["++model.image_size=512"]`` (faster on a CPU).
     Raises:
-        MaskTrackerError: the checkpoint file or the ``sam2`` package is missing.
+        MaskTrackerError: the checkpoint file or the ``sam2`` package is missing, the config is not sam2's,
+            or the checkpoint is not a model of that config.
     """
 
-    def __init__(self, checkpoint: str | Path, model_cfg: str, device: str = "cpu"):
+    _INSTALL = "pip install iopath && SAM2_BUILD_CUDA=0 pip install --no-build-isolation --no-deps sam2"
+
+    def __init__(self, checkpoint: str | Path, model_cfg: str, device: str = "cpu", overrides: Sequence[str] = ()):
         self.checkpoint = _checkpoint(checkpoint, "SAM2")
-        install = "pip install git+https://github.com/facebookresearch/sam2.git"
-        build_sam = _import("sam2.build_sam", "SAM2", "sam2", install)
+        if importlib.util.find_spec("sam2") is None:
+            raise MaskTrackerError(f"SAM2 adapter needs the `sam2` package ({self._INSTALL}); not installed")
         import torch
+        from hydra.errors import MissingConfigException
 
         self._torch = torch
-        self._predictor = build_sam.build_sam2_video_predictor(model_cfg, str(self.checkpoint), device=device)
+        with _own_hydra("sam2"):
+            build_sam = _import("sam2.build_sam", "SAM2", "sam2", self._INSTALL)
+            try:
+                self._predictor = build_sam.build_sam2_video_predictor(
+                    model_cfg, str(self.checkpoint), device=device, hydra_overrides_extra=list(overrides))
+            except MissingConfigException as e:
+                raise MaskTrackerError(f"{model_cfg}: not a config of the sam2 package, e.g. "
+                                       "configs/sam2.1/sam2.1_hiera_s.yaml") from e
+            except (RuntimeError, KeyError, EOFError, pickle.UnpicklingError) as e:
+                raise MaskTrackerError(f"{self.checkpoint}: not a SAM2 checkpoint of {model_cfg} "
+                                       f"({type(e).__name__})") from e
+        video = importlib.import_module("sam2.sam2_video_predictor")
+        # one bar per frame is noise: sam2's bars go, rgbtrack's own stay
+        video.tqdm = functools.partial(video.tqdm, disable=True)
+        p = self._predictor
+        if importlib.util.find_spec("sam2._C") is None:
+            p.fill_hole_area = 0  # its hole filling is the CUDA extension, which a CPU build has not
+        self._memory = max(p.num_maskmem * p.memory_temporal_stride_for_eval, p.max_obj_ptrs_in_encoder)
 
-    def _frame(self, rgb: np.ndarray, like):
+    def _frame(self, rgb: np.ndarray):
+        """(H, W, 3) uint8 -> (3, S, S) float32, as sam2's ``load_video_frames`` prepares a frame."""
         s = self._predictor.image_size
-        img = _normalised(cv2.resize(rgb, (s, s), interpolation=cv2.INTER_LINEAR))
-        return self._torch.from_numpy(img).to(like.dtype)
+        small = np.asarray(Image.fromarray(rgb).resize((s, s), Image.Resampling.BICUBIC))
+        return self._torch.from_numpy(_normalised(small))
 
     def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
         with tempfile.TemporaryDirectory() as tmp:
-            cv2.imwrite(str(Path(tmp) / "00000.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                        [cv2.IMWRITE_JPEG_QUALITY, 100])
+            Image.fromarray(rgb).save(Path(tmp) / "00000.jpg")
             self._state = self._predictor.init_state(video_path=tmp, offload_video_to_cpu=True)
-        self._state["images"] = _LatestFrames(self._state["images"][0])
+        # the frame itself, not its JPEG, and not the features init_state cached from the JPEG
+        self._state["images"] = _LatestFrames(self._frame(rgb))
+        self._state["cached_features"].clear()
         self._predictor.add_new_mask(self._state, frame_idx=0, obj_id=1, mask=mask)
 
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
         frames = self._state["images"]
-        frames.append(self._frame(rgb, frames[0]))
+        frames.append(self._frame(rgb))
         self._state["num_frames"] = len(frames)
         t = len(frames) - 1
         for _, _, masks in self._predictor.propagate_in_video(self._state, start_frame_idx=t,
                                                               max_frame_num_to_track=0):
+            self._forget(t + 1 - self._memory)  # keeps what the next frame may attend to
             return (masks[0, 0] > 0).cpu().numpy()
         raise RuntimeError(f"SAM2 propagate_in_video returned no mask for frame {t}")
+
+    def _forget(self, before: int) -> None:
+        """Drops the memory of the frames before ``before``, which the model no longer attends to."""
+        banks = [out["non_cond_frame_outputs"] for out in self._state["output_dict_per_obj"].values()]
+        banks += self._state["frames_tracked_per_obj"].values()
+        for bank in banks:
+            for i in [i for i in bank if 0 < i < before]:
+                del bank[i]
 
 
 # XMem's evaluation defaults (eval.py of hkchengrex/XMem)
@@ -583,16 +651,31 @@ class XMemMaskTracker(MaskTracker):
         return (prob.argmax(0) == 1).cpu().numpy()
 
 
-_KINDS = {"color": ColorMaskTracker, "sam2": Sam2MaskTracker, "xmem": XMemMaskTracker}
+_KINDS = ("color", "sam2", "xmem")
 
 
-def make_mask_tracker(kind: str = "color", **kwargs) -> MaskTracker:
-    """A mask tracker of ``kind`` ("color", "sam2", "xmem") built with ``kwargs``.
+def make_mask_tracker(kind: str = "color", device: str = "cpu", checkpoint: str | Path | None = None,
+                      model_cfg: str | None = None, overrides: Sequence[str] = (), **kwargs) -> MaskTracker:
+    """A mask tracker of ``kind`` ("color", "sam2", "xmem").
 
+    Args:
+        device: the adapters' torch device.
+        checkpoint: the adapters' weights file.
+        model_cfg, overrides: sam2's config name and Hydra overrides of it (``Sam2MaskTracker``).
+        kwargs: the colour tracker's settings (``ColorMaskTracker``).
     Raises:
         ValueError: unknown kind.
-        MaskTrackerError: an adapter's package or checkpoint is missing.
+        MaskTrackerError: an adapter's package, checkpoint or config is missing or wrong.
     """
     if kind not in _KINDS:
         raise ValueError(f"mask tracker kind {kind!r}: choose one of {', '.join(_KINDS)}")
-    return _KINDS[kind](**kwargs)
+    if kind == "color":
+        return ColorMaskTracker(**kwargs)
+    if checkpoint is None:
+        raise MaskTrackerError(f"mask_tracker.kind={kind} needs mask_tracker.checkpoint=PATH (its weights)")
+    if kind == "xmem":
+        return XMemMaskTracker(checkpoint, device=device)
+    if model_cfg is None:
+        raise MaskTrackerError("mask_tracker.kind=sam2 needs mask_tracker.model_cfg=NAME, e.g. "
+                               "configs/sam2.1/sam2.1_hiera_s.yaml for sam2.1_hiera_small.pt")
+    return Sam2MaskTracker(checkpoint, model_cfg, device=device, overrides=overrides)

@@ -80,8 +80,7 @@ def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mo
     m = _mode(mode)
     settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"],
                      **m.get("track", {}))
-    mt_cfg = plain(cfg.mask_tracker)
-    mask_tracker = make_mask_tracker(mt_cfg.pop("kind"), **mt_cfg) if settings.recovery else None
+    mask_tracker = make_mask_tracker(device=str(cfg.device), **plain(cfg.mask_tracker)) if settings.recovery else None
     return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
                    mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
                    thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
@@ -230,11 +229,11 @@ def run(cfg: DictConfig) -> dict:
         raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
     est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
     log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
+    trackers = [build_tracker(cfg, inp, est, mode, k) for k in range(len(inp.objects))]  # its errors first
     several = len(inp.objects) > 1
     root = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool), poses=not several)
     if scale is not None:
         root.write_scale(scale)
-    trackers = [build_tracker(cfg, inp, est, mode, k) for k in range(len(inp.objects))]
     outs = [TrackOutput.create(root.root / o.name) for o in inp.objects] if several else [root]
     summaries = run_objects(trackers, inp, outs, use_depth, value(cfg, "overlay", bool), value(cfg, "video", bool),
                             value(cfg, "progress", bool), overlay_out=root)

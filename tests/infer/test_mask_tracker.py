@@ -126,6 +126,10 @@ def test_make_mask_tracker_kinds():
     assert make_mask_tracker("color", bins=(8, 8, 4)).bins == (8, 8, 4)
     with pytest.raises(ValueError, match="color, sam2, xmem"):
         make_mask_tracker("grabcut")
+    with pytest.raises(MaskTrackerError, match="kind=xmem needs mask_tracker.checkpoint=PATH"):
+        make_mask_tracker("xmem")
+    with pytest.raises(MaskTrackerError, match="kind=sam2 needs mask_tracker.model_cfg=NAME"):
+        make_mask_tracker("sam2", checkpoint="sam2.1_hiera_small.pt")
 
 
 def test_input_checks():

@@ -150,6 +150,11 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(SHIPPED_BUNDLE.read_bytes()[:1000])
     assert "corrupt or truncated bundle" in _run_error(broken_seq, tmp_path, f"bundle={bad}")
+    assert "mask_tracker.kind=sam2 needs mask_tracker.checkpoint=PATH" in _run_error(
+        broken_seq, tmp_path, "mask_tracker.kind=sam2")
+    assert "nope.pt: SAM2 checkpoint not found" in _run_error(
+        broken_seq, tmp_path, "mask_tracker.kind=sam2", f"mask_tracker.checkpoint={tmp_path / 'nope.pt'}",
+        "mask_tracker.model_cfg=configs/sam2.1/sam2.1_hiera_s.yaml")
     second = mask.with_name("second.png")
     shutil.copy(mask, second)
     box = broken_seq / "mesh" / "box.obj"
