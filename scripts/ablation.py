@@ -29,8 +29,8 @@ import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE, split_keys
 from rgbtrack.data.layouts import DEMO_PATHS, GEN_PATHS, TrackOutput
-from rgbtrack.errors import RgbtrackError, main_guard
-from rgbtrack.eval.heldout import EVAL_SETS, eval_table, make_eval_set, training_pool
+from rgbtrack.errors import main_guard
+from rgbtrack.eval.heldout import EVAL_SETS, eval_table, make_sequence_sets
 
 WRONG_SCALE = 3.0
 # method -> (track overrides, on the scaled copies?)
@@ -68,14 +68,10 @@ def main(argv: list[str]) -> None:
     args, rest = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "out": "reports/ablation", "n": "2",
                                    "sets": ",".join(EVAL_SETS), "other_renderer": "", "scene": "",
                                    "object_set": "box"})
-    keys = [k for k in args["sets"].split(",") if k]
-    if not set(keys) - {"same_pool"}:
-        raise RgbtrackError("sets: the same pool is shown only beside new_pool and/or other_renderer")
     out = Path(args["out"])
-    pool = training_pool(args["bundle"])
-    gen_args = [f"object_set={args['object_set']}", *([f"scene={args['scene']}"] if args["scene"] else [])]
-    made = [make_eval_set(k, pool, out / "data", mode="sequence", n=int(args["n"]), gen_args=gen_args,
-                          renderer=(args["other_renderer"] or None) if k == "other_renderer" else None) for k in keys]
+    pool, made = make_sequence_sets(args["sets"], args["bundle"], out / "data", n=int(args["n"]),
+                                    other_renderer=args["other_renderer"], scene=args["scene"],
+                                    object_set=args["object_set"])
     for d in made:
         seqs = sorted((d.path / GEN_PATHS["sequences"]).iterdir())[: int(args["n"])]
         for seq in seqs:

@@ -28,7 +28,7 @@ from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import GEN_PATHS, GEN_SPLIT, TrackOutput
 from rgbtrack.errors import RgbtrackError, main_guard
-from rgbtrack.eval.heldout import EVAL_SETS, make_eval_set, three_column_table, training_pool
+from rgbtrack.eval.heldout import EVAL_SETS, make_sequence_sets, three_column_table
 from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
@@ -125,17 +125,13 @@ def main(argv):
     args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
                                         "modes": ",".join(DEFAULT_RUNS), "out": "", "sets": ",".join(EVAL_SETS),
                                         "other_renderer": "", "scene": "", "object_set": "box"})
-    keys = [k for k in args["sets"].split(",") if k]
-    if not set(keys) - {"same_pool"}:
-        raise RgbtrackError("sets: the same pool is shown only beside new_pool and/or other_renderer")
     modes = args["modes"].split(",")
     bad = [m for m in modes if m not in RUNS]
     if bad:
         raise RgbtrackError(f"modes: unknown {bad} (use {', '.join(RUNS)})")
-    pool = training_pool(args["bundle"])
-    gen_args = [f"object_set={args['object_set']}", *([f"scene={args['scene']}"] if args["scene"] else [])]
-    made = [make_eval_set(k, pool, Path(args["data"]), mode="sequence", n=int(args["n"]), gen_args=gen_args,
-                          renderer=(args["other_renderer"] or None) if k == "other_renderer" else None) for k in keys]
+    pool, made = make_sequence_sets(args["sets"], args["bundle"], Path(args["data"]), n=int(args["n"]),
+                                    other_renderer=args["other_renderer"], scene=args["scene"],
+                                    object_set=args["object_set"])
     est_cache = {}
     results = {d.key: track_set(d.path, int(args["n"]), modes, args["bundle"], overrides, est_cache) for d in made}
     for d in made:

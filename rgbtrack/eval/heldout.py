@@ -356,6 +356,21 @@ def make_eval_set(key: str, train: BundleLike, root: str | Path, *, mode: str, n
     return EvalData(key, out, seed, rend, check_held_out(pool, out, key))
 
 
+def make_sequence_sets(sets: str, bundle: BundleLike, root: str | Path, *, n: int, other_renderer: str = "",
+                       scene: str = "", object_set: str = "box") -> tuple[Pool, list[EvalData]]:
+    """The held-out tracking sequences a results script reports: ``bundle``'s training pool, and each set of
+    ``sets`` (comma-separated EVAL_SETS keys; the same pool only beside another) made or found under ``root``,
+    ``n`` sequences of ``object_set`` (``scene`` a gen_data scene group; ``other_renderer`` replaces the
+    other-renderer set's renderer group)."""
+    keys = [k for k in sets.split(",") if k]
+    if not set(keys) - {"same_pool"}:
+        raise HeldOutError("sets: the same pool is shown only beside new_pool and/or other_renderer")
+    pool = training_pool(bundle)
+    gen_args = [f"object_set={object_set}", *([f"scene={scene}"] if scene else [])]
+    return pool, [make_eval_set(k, pool, root, mode="sequence", n=n, gen_args=gen_args,
+                                renderer=(other_renderer or None) if k == "other_renderer" else None) for k in keys]
+
+
 # ---- tables ---------------------------------------------------------------------------------------------------
 
 
