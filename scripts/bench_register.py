@@ -7,10 +7,10 @@ The first frame (image, K, first mask) of each of the first ``n`` new-pool seque
 a seed pool the bundle was not trained on) is registered as ``python -m rgbtrack.track`` registers it. The
 ground truth scores the result only. Two sweeps: every batch size (hypotheses per network call) on the
 full 252-rotation grid, then every grid at the fastest batch. Grids are FoundationPose's icosphere views
-times in-plane rotations: 252 = 42 x 6 (the default), 126 = 42 x 3, 72 = 12 x 6, 36 = 12 x 3. One
-untimed registration warms up each setting. Per row: median seconds, mean ADD-S (mm), the fraction within
-0.1 of the diameter, and the median symmetry-aware rotation error. Last line: ``register_s X`` (the
-default setting's median).
+times in-plane rotations (``register.views``, ``register.inplane``): 252 = 42 x 6 (the default), 126 =
+42 x 3, 72 = 12 x 6, 36 = 12 x 3. One untimed registration warms up each setting. Per row: median seconds,
+mean ADD-S (mm), the fraction within 0.1 of the diameter, and the median symmetry-aware rotation error.
+Last line: ``register_s X`` (the default setting's median).
 """
 
 from __future__ import annotations
@@ -28,14 +28,14 @@ from rgbtrack.data.layouts import GEN_PATHS
 from rgbtrack.errors import RgbtrackError, main_guard
 from rgbtrack.eval.heldout import make_sequence_sets
 from rgbtrack.geometry.pose_error import adds
-from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.infer.estimator import Observation
 from rgbtrack.infer.pipeline import build_estimator, registrar
 from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.sources import open_input
 from rgbtrack.train.perturb import symmetric_rotation_error
 
-GRIDS = {252: (1, 6), 126: (1, 3), 72: (0, 6), 36: (0, 3)}  # hypotheses: (icosphere subdivisions, in-plane)
+# rotations: (register.views, register.inplane)
+GRIDS = {252: (1, 6), 126: (1, 3), 72: (0, 6), 36: (0, 3)}
 
 
 def first_frames(seq_dirs: list[Path]) -> list[tuple[Observation, np.ndarray]]:
@@ -84,10 +84,12 @@ def main(argv: list[str]) -> None:
 
     def row(batch: int, grid: int) -> dict:
         if (batch, grid) not in rows:
+            views, inplane = GRIDS[grid]
             cfg = compose("track", [f"seq={seq_dirs[0]}", f"bundle={args['bundle']}", "out=unused",
-                                    f"batch_size={batch}", *overrides])
+                                    f"batch_size={batch}", f"register.views={views}",
+                                    f"register.inplane={inplane}", *overrides])
             est = build_estimator(cfg, open_input(seq_dirs[0], units="m"))
-            reg = Registrar(est, registrar(cfg, est).settings, R_grid=rotation_grid(*GRIDS[grid]))
+            reg = registrar(cfg, est)
             r = rows[batch, grid] = run_setting(reg, frames, est.objects[0])
             print(f"{batch:5d} {grid:5d} {r['hypotheses']:11d} {r['s']:11.2f} {r['adds_mm']:9.1f} "
                   f"{r['within']:12.2f} {r['rot_deg']:9.1f}  ({est.refiner.precision})", flush=True)

@@ -10,6 +10,7 @@ The same comparison between two CPUs: run it with ATEN_CPU_CAPABILITY=avx2 ONEDN
 the environment, which makes torch take its AVX2 kernels.
 
     python scripts/track_sensitivity.py seq=DIR bundle=FILE [n=3] [units=m] [out=runs/sensitivity]
+        [track config keys, e.g. register.inplane=3]
 """
 
 from __future__ import annotations
@@ -33,12 +34,16 @@ THRESHOLDS = {"parts": (1.0, 1.0), "diverges": (10.0, 5.0)}  # (mm, deg) apart
 
 
 def _args(argv: list[str]) -> dict:
-    args = {"n": "3", "units": "m", "out": "runs/sensitivity"}
+    args = {"n": "3", "units": "m", "out": "runs/sensitivity", "overrides": []}
     for a in argv:
         k, sep, v = a.partition("=")
-        if not sep or k not in ("seq", "bundle", "n", "units", "out"):
-            raise RgbtrackError(f"track_sensitivity: unknown argument {a!r} (seq=, bundle=, n=, units=, out=)")
-        args[k] = v
+        if sep and "." in k:  # a track config key (register.inplane=3): passed on to every run
+            args["overrides"].append(a)
+        elif not sep or k not in ("seq", "bundle", "n", "units", "out"):
+            raise RgbtrackError(f"track_sensitivity: unknown argument {a!r} (seq=, bundle=, n=, units=, out=, "
+                                "or a track config key like register.inplane=3)")
+        else:
+            args[k] = v
     for k in ("seq", "bundle"):
         if k not in args:
             raise RgbtrackError(f"track_sensitivity: {k}= is required")
@@ -88,7 +93,8 @@ def main(argv: list[str]) -> None:
         copy = perturbed_copy(seq, out / "seqs" / f"{k}" / seq.name, k)
         pred = out / "tracks" / f"{k}"
         proc = subprocess.run([sys.executable, "-m", "rgbtrack.track", f"seq={copy}", f"bundle={args['bundle']}",
-                               f"out={pred}", f"units={args['units']}", "overwrite=true", "progress=false"],
+                               f"out={pred}", f"units={args['units']}", "overwrite=true", "progress=false",
+                               *args["overrides"]],
                               capture_output=True, text=True)
         if proc.returncode:
             raise RgbtrackError(f"track failed on {copy}: {proc.stderr.strip().splitlines()[-1]}")

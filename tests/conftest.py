@@ -18,6 +18,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 compose_config = compose
 
+# Registration on half the default rotation grid (42 views x 3 in-plane, half the time): for the tests of
+# what a track run does with its poses, not of how well it registers (tests/infer/test_register.py).
+FAST_REGISTER = ("register.inplane=3",)
+
 
 def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -> subprocess.CompletedProcess:
     """Run ``python -m rgbtrack.<module> args...`` in a fresh process (its own GL context)."""

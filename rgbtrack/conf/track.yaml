@@ -37,6 +37,8 @@ register:           # rgbtrack.infer.register.RegisterSettings
   max_rounds: 8
   samples: 8
   tol: 0.01
+  views: 1              # rotation grid: icosphere subdivisions (0: 12 views, 1: 42, 2: 162) ...
+  inplane: 6            # ... times in-plane rotations; 1 x 6 = FoundationPose's 252 (time is proportional)
 track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and recovery)
   iterations: 1
   start: prediction

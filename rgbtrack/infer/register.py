@@ -55,7 +55,9 @@ class RegisterSettings:
     """Search settings (metres). iterations: refine iterations per round; first_iterations: area_search's
     full-grid round (its ``keep`` best are then refined ``iterations`` more times before the depth
     rounds); max_rounds: depth rounds at most; samples: depths of depth_sampling; tol: the stop tolerance
-    on z. Defaults: the ``register`` node of conf/track.yaml."""
+    on z; views, inplane: the rotation grid, icosphere subdivisions (0: 12 views, 1: 42) times in-plane
+    rotations (``rotation_grid``; 1, 6 = FoundationPose's 252). Defaults: the ``register`` node of
+    conf/track.yaml."""
 
     method: str = _DEFAULTS["method"]
     z_range: tuple[float, float] = _DEFAULTS["z_range"]
@@ -65,6 +67,8 @@ class RegisterSettings:
     max_rounds: int = _DEFAULTS["max_rounds"]
     samples: int = _DEFAULTS["samples"]
     tol: float = _DEFAULTS["tol"]
+    views: int = _DEFAULTS["views"]
+    inplane: int = _DEFAULTS["inplane"]
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -72,20 +76,23 @@ class RegisterSettings:
         self.z_range = (float(self.z_range[0]), float(self.z_range[1]))
         if not 0 < self.z_range[0] < self.z_range[1]:
             raise ValueError(f"register z_range must be 0 < z_min < z_max, got {self.z_range}")
+        if self.views not in (0, 1, 2) or self.inplane < 1:
+            raise ValueError(f"register views must be 0, 1 or 2 and inplane >= 1, got {self.views}, {self.inplane}")
 
 
 class Registrar:
     """Registers objects of a ``PoseEstimator`` from a mask (and optionally depth).
 
-    R_grid: (M, 3, 3) rotation hypotheses (default: FoundationPose's 252-rotation icosphere grid). Each object
-    searches ``grid(obj)``, this grid thinned by the object's symmetries.
+    R_grid: (M, 3, 3) rotation hypotheses (default: the settings' grid, FoundationPose's 252-rotation
+    icosphere grid unless changed). Each object searches ``grid(obj)``, this grid thinned by its symmetries.
     """
 
     def __init__(self, estimator: PoseEstimator, settings: RegisterSettings | None = None,
                  R_grid: np.ndarray | None = None):
         self.est = estimator
         self.settings = settings or RegisterSettings()
-        self.R_grid = rotation_grid() if R_grid is None else np.asarray(R_grid, np.float64)
+        self.R_grid = rotation_grid(self.settings.views, self.settings.inplane) if R_grid is None \
+            else np.asarray(R_grid, np.float64)
         self._mean_area_1m: dict[int, float] = {}
         self._grids: dict[int, np.ndarray] = {}
 

@@ -14,6 +14,7 @@ from rgbtrack.data.layouts import LayoutError, TrackOutput, read_bop_results
 from rgbtrack.eval.sequences import evaluate
 from rgbtrack.infer import pipeline
 from rgbtrack.infer.sources import open_input
+from tests.conftest import FAST_REGISTER
 
 
 @pytest.fixture
@@ -26,7 +27,7 @@ def seq(sequence_data, tmp_path):
 
 def _cfg(seq, out, *extra):
     return compose("track", [f"seq={seq}", f"bundle={SHIPPED_BUNDLE}", f"out={out}", "units=m", "progress=false",
-                             *extra])
+                             *FAST_REGISTER, *extra])
 
 
 @pytest.mark.slow

@@ -14,11 +14,12 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import read_pose
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.infer.pipeline import run
-from tests.conftest import run_cli
+from tests.conftest import FAST_REGISTER, run_cli
 
 
 def _track(seq, out, *extra, check=True):
-    args = {"seq": seq, "bundle": SHIPPED_BUNDLE, "out": out, "units": "m", "progress": "false"}
+    args = {"seq": seq, "bundle": SHIPPED_BUNDLE, "out": out, "units": "m", "progress": "false",
+            **dict(a.split("=", 1) for a in FAST_REGISTER)}
     args.update(a.split("=", 1) for a in extra)
     return run_cli("track", *(f"{k}={v}" for k, v in args.items()), check=check)
 
@@ -181,7 +182,8 @@ def test_sensitivity_probe_perturbs_only_frame_0_and_reports_where_runs_part(box
     seq = box_data / "sequences" / "000000"
     out = tmp_path / "sens"
     proc = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}", f"bundle={SHIPPED_BUNDLE}",
-                           "n=1", f"out={out}"], capture_output=True, text=True, timeout=600, cwd=REPO)
+                           "n=1", f"out={out}", *FAST_REGISTER], capture_output=True, text=True, timeout=600,
+                          cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     copy = out / "seqs" / "1" / seq.name
     rgbs = sorted((seq / "rgb").glob("*.png"))
