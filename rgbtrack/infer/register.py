@@ -55,7 +55,7 @@ class RegisterSettings:
     """Search settings (metres). iterations: refine iterations per round; first_iterations: area_search's
     full-grid round (its ``keep`` best are then refined ``iterations`` more times before the depth
     rounds); max_rounds: depth rounds at most; samples: depths of depth_sampling; tol: the stop tolerance
-    on z; views, inplane: the rotation grid, icosphere subdivisions (0: 12 views, 1: 42) times in-plane
+    on z; views, inplane: the rotation grid, icosphere subdivisions (0, 1, 2: 12, 42, 162 views) times in-plane
     rotations (``rotation_grid``; 1, 6 = FoundationPose's 252). Defaults: the ``register`` node of
     conf/track.yaml."""
 

@@ -60,6 +60,15 @@ def test_asymmetric_objects_keep_the_whole_grid():
     assert Registrar(_FakeEstimator(_symmetries()), R_grid=coarse).grid(0).shape == (42, 3, 3)
 
 
+@pytest.mark.parametrize(("views", "inplane", "n"), [(1, 6, 252), (1, 3, 126), (0, 6, 72), (0, 3, 36)])
+def test_the_settings_choose_the_grid(views, inplane, n):
+    reg = Registrar(_FakeEstimator(_symmetries()), RegisterSettings(views=views, inplane=inplane))
+    np.testing.assert_array_equal(reg.grid(0), rotation_grid(views, inplane))
+    assert len(reg.grid(0)) == n
+    with pytest.raises(ValueError, match="views must be 0, 1 or 2 and inplane >= 1"):
+        RegisterSettings(views=3)
+
+
 def test_symmetric_objects_search_the_grid_thinned_by_their_symmetries():
     est = _FakeEstimator(_symmetries())
     reg = Registrar(est)
