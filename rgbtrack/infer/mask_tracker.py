@@ -537,7 +537,7 @@ class Sam2MaskTracker(MaskTracker):
         if importlib.util.find_spec("sam2") is None:
             raise MaskTrackerError(f"SAM2 adapter needs the `sam2` package ({self._INSTALL}); not installed")
         import torch
-        from hydra.errors import MissingConfigException
+        from hydra.errors import InstantiationException, MissingConfigException
 
         self._torch = torch
         with _own_hydra("sam2"):
@@ -548,6 +548,12 @@ class Sam2MaskTracker(MaskTracker):
             except MissingConfigException as e:
                 raise MaskTrackerError(f"{model_cfg}: not a config of the sam2 package, e.g. "
                                        "configs/sam2.1/sam2.1_hiera_s.yaml") from e
+            except InstantiationException as e:  # e.g. a module sam2 imports is missing (iopath)
+                root = e
+                while root.__cause__ is not None:
+                    root = root.__cause__
+                raise MaskTrackerError(f"{model_cfg}: sam2 could not build its model ({type(root).__name__}: "
+                                       f"{str(root).strip().splitlines()[0]})") from e
             except (RuntimeError, KeyError, EOFError, pickle.UnpicklingError) as e:
                 raise MaskTrackerError(f"{self.checkpoint}: not a SAM2 checkpoint of {model_cfg} "
                                        f"({type(e).__name__})") from e
