@@ -11,6 +11,8 @@ import logging
 import sys
 from collections.abc import Iterator
 
+from omegaconf.errors import MissingMandatoryValue
+
 
 class RgbtrackError(ValueError):
     """Bad input a user can fix (a file, a folder, a config value); the message is one line."""
@@ -36,6 +38,8 @@ def main_guard(prog: str) -> Iterator[None]:
     """The one place every entry point turns the project's user-facing errors into a one-line exit."""
     try:
         yield
+    except MissingMandatoryValue as e:  # a ``???`` key of the config left out on the command line
+        fail(prog, ConfigError(f"{e.full_key}: required, give {e.full_key}=VALUE"))
     except USER_ERRORS as e:
         logging.getLogger(f"rgbtrack.{prog}").debug("user error", exc_info=True)
         fail(prog, e)

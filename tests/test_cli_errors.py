@@ -28,6 +28,8 @@ def test_a_value_of_the_wrong_type_names_its_key(tmp_path):
     assert line == "gen_data: error: n: expected an integer, got 'abc'"
     line = _error_line(run_cli("gen_data", "n=2", "scene.width=wide", f"out={tmp_path}", check=False))
     assert line == "gen_data: error: scene.width: expected an integer, got 'wide'"
+    line = _error_line(run_cli("track", f"bundle={SHIPPED_BUNDLE}", f"out={tmp_path / 'out'}", check=False))
+    assert line == "track: error: seq: required, give seq=VALUE"
 
 
 @pytest.mark.slow
