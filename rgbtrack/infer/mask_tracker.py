@@ -157,17 +157,18 @@ class ColorMaskTracker(MaskTracker):
     The background histogram averages two: the ring around the object (the search window outside the mask)
     and the rest of the frame (while tracking, every 4th pixel outside the search window).
 
-    Each frame, inside a search window only: pixels with P >= ``threshold`` are candidates, pixels with
-    P >= ``seed_threshold`` seeds (hysteresis: colours never seen on the object cannot make a detection on
-    their own, but a new face next to known ones joins it). The candidates are cleaned (opening, then a
-    closing sized to the object) and split into connected components. A component needs ``min_seeds`` seeds
-    and at most ``max_growth`` times the object's last confident area and box side (an object merged with an
-    occluder of a new colour is too big). A component found while the object was missing, or one not
-    touching the last mask's box and its motion, is a re-found object: it needs ``reacquire_area`` of the
-    confident area and colours like the object's (Bhattacharyya coefficient >= ``reacquire_similarity`` on
-    the coarse ``similarity_bins``). The component with the most seeds, discounted by its distance from
-    where the object is expected (the prior's centre, the last mask's moved by its motion), wins; accepted
-    components near it join it (an object cut in two by an occluder edge) and holes are filled.
+    Each frame, inside a search window only: pixels with P >= ``threshold`` are candidates, pixels with P >=
+    ``seed_threshold`` seeds (hysteresis: colours never seen on the object cannot make a detection on their own,
+    but a new face next to known ones joins it). The candidates are cleaned (opening, then a closing sized to
+    the object) and split into connected components. A component needs ``min_seeds`` seeds and at most
+    ``max_growth`` times the object's last confident area and box side (an object merged with an occluder of a
+    new colour is too big; where every component with enough seeds is too big, the candidates are taken again at
+    ``strict_threshold``, colours that are evidence for the object). A component found while the object was
+    missing, or one not touching the last mask's box and its motion, is a re-found object: it needs
+    ``reacquire_area`` of the confident area and colours like the object's (Bhattacharyya coefficient >=
+    ``reacquire_similarity`` on the coarse ``similarity_bins``). The component with the most seeds, discounted
+    by its distance from where the object is expected (the prior's centre, the last mask's moved by its motion),
+    wins; accepted components near it join it (an object cut in two by an occluder edge) and holes are filled.
 
     Search window: the prior's box when one is given, joined with the last mask's box, that box moved by the
     last motion and a box of the last confident mask's size (a partly hidden object may come back whole),
@@ -191,6 +192,8 @@ class ColorMaskTracker(MaskTracker):
         window_scale: search window = expected box enlarged this many times about its centre ...
         window_margin: ... plus this many px on each side.
         threshold: P(object | colour) of candidate pixels.
+        strict_threshold: candidates' P where every component with enough seeds is too big: the object
+            merged with a neighbour of colours seen in neither model (P = 0.5).
         seed_threshold: P(object | colour) of seed pixels.
         eps: added to both normalised histograms: how much evidence a bin needs before it counts.
         fg_rate, bg_rate: exponential blend rates of the foreground and background histograms.
@@ -212,6 +215,7 @@ class ColorMaskTracker(MaskTracker):
         window_scale: float = 2.0,
         window_margin: int = 24,
         threshold: float = 0.45,
+        strict_threshold: float = 0.55,
         seed_threshold: float = 0.7,
         eps: float = 1e-4,
         fg_rate: float = 0.1,
@@ -233,13 +237,15 @@ class ColorMaskTracker(MaskTracker):
         coarse = tuple(int(c) for c in similarity_bins)
         if len(coarse) != 3 or not all(1 <= c <= b for c, b in zip(coarse, bins, strict=True)):
             raise ValueError(f"similarity_bins must be 3 ints in 1..bins {bins}, got {similarity_bins}")
-        if not 0.0 < threshold <= seed_threshold < 1.0:
-            raise ValueError(f"need 0 < threshold <= seed_threshold < 1, got {threshold}, {seed_threshold}")
+        if not 0.0 < threshold <= strict_threshold <= seed_threshold < 1.0:
+            raise ValueError("need 0 < threshold <= strict_threshold <= seed_threshold < 1, got "
+                             f"{threshold}, {strict_threshold}, {seed_threshold}")
         self.color_space = color_space
         self.bins = bins
         self.window_scale = float(window_scale)
         self.window_margin = int(window_margin)
         self.threshold = float(threshold)
+        self.strict_threshold = float(strict_threshold)
         self.seed_threshold = float(seed_threshold)
         self.eps = float(eps)
         self.fg_rate = float(fg_rate)
@@ -364,13 +370,16 @@ class ColorMaskTracker(MaskTracker):
         self._since_confident = 0  # frames since the last confident mask
         self._unconfirmed = False  # a mask was found after a loss, no confident one yet
 
-    def _components(self, idx: np.ndarray, prob: np.ndarray, offset: tuple[int, int], searching: bool):
+    def _components(self, idx: np.ndarray, prob: np.ndarray, offset: tuple[int, int], searching: bool,
+                    threshold: float):
         """Connected candidate components of a window and which of them may be the object.
 
-        idx, prob: (h, w) bins and uint8 P(object | colour) of the window; offset: its (x0, y0) in the image.
-        Returns labels (h, w) int32, centroids (n, 2) image px, seeds (n,) and ok (n,) bool.
+        idx, prob: (h, w) bins and uint8 P(object | colour) of the window; offset: its (x0, y0) in the image;
+        threshold: P(object | colour) of candidate pixels.
+        Returns labels (h, w) int32, centroids (n, 2) image px, seeds (n,), ok (n,) bool and too_big (n,)
+        bool (enough seeds, rejected for its size only).
         """
-        cand = (prob >= round(self.threshold * 255)).view(np.uint8)
+        cand = (prob >= round(threshold * 255)).view(np.uint8)
         k = max(3, int(np.sqrt(self._confident_area) / 10) | 1)  # small objects keep their thin parts
         cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
@@ -380,8 +389,9 @@ class ColorMaskTracker(MaskTracker):
         left, top, w, h, areas = (stats[:, i] for i in range(5))
         left, top = left + offset[0], top + offset[1]
         longest = self.max_growth * max(self._confident_wh)
-        ok = (seeds >= self.min_seeds) & (areas <= self.max_growth * self._confident_area)
-        ok &= (w <= longest) & (h <= longest)
+        ok = seeds >= self.min_seeds
+        too_big = ok & ((areas > self.max_growth * self._confident_area) | (w > longest) | (h > longest))
+        ok &= ~too_big
         refound = ok.copy()
         if not searching:
             bx0, by0, bx1, by1 = self._motion_box()
@@ -390,7 +400,31 @@ class ColorMaskTracker(MaskTracker):
         refound &= ok
         if refound.any():
             ok[refound] = self._similarity(idx, labels, refound) >= self.reacquire_similarity
-        return labels, cents + offset, seeds, ok
+        return labels, cents + offset, seeds, ok, too_big
+
+    def _detect(self, idx: np.ndarray, prob: np.ndarray, offset: tuple[int, int], searching: bool,
+                prior: np.ndarray | None, threshold: float):
+        """The object's mask in a window at one candidate threshold.
+
+        idx, prob, offset: as ``_components``; prior: (H, W) bool or None.
+        Returns chosen ((h, w) uint8 mask, or None: nothing found), ok (n,) bool over ``labels`` (h, w), and
+        whether to try again at ``strict_threshold``: nothing found, but a component with enough seeds was
+        too big.
+        """
+        labels, cents, seeds, ok, too_big = self._components(idx, prob, offset, searching, threshold)
+        if not ok.any():
+            return None, ok, labels, threshold < self.strict_threshold and bool(too_big.any())
+        # expected near the prior or the last mask moved by its motion; while searching near the last
+        # confident mask, with a spread growing with the time since
+        expect = [self._anchor if searching else self._centre + self._velocity]
+        if prior is not None:
+            expect.append(_centroid(prior))
+        size = np.sqrt(self._confident_area)
+        d = np.min([np.linalg.norm(cents - e, axis=1) for e in expect], axis=0)
+        d /= size * (1.5 + np.sqrt(self._since_confident))
+        best = int(np.argmax(np.where(ok, seeds * np.exp(-0.5 * d * d), -1.0)))
+        keep = ok & (np.linalg.norm(cents - cents[best], axis=1) < size)
+        return _fill_holes(keep[labels].view(np.uint8)), ok, labels, False
 
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
         prior_box = None if prior is None else _bbox(prior)
@@ -398,26 +432,18 @@ class ColorMaskTracker(MaskTracker):
         idx = self._index(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
         prob = self._table.take(idx)
         searching = bool(self._missing or self._unconfirmed)
-        labels, cents, seeds, ok = self._components(idx, prob, (x0, y0), searching)
+        chosen, ok, labels, retry = self._detect(idx, prob, (x0, y0), searching, prior, self.threshold)
+        if retry:
+            # the object merged with a neighbour of colours seen in neither model (P = 0.5, e.g. a distractor
+            # lit anew): only colours that are evidence for the object may make it
+            chosen, ok, labels, _ = self._detect(idx, prob, (x0, y0), searching, prior, self.strict_threshold)
         if window == (0, 0, *self._shape[::-1]):
             # what is not the object in a whole-image search is background, e.g. an occluder in front of it
             s = _FAR_STRIDE
             self._blend("_bg_far", idx[::s, ::s], ~ok[labels[::s, ::s]], self.bg_rate)
             self._update_table()
-        if not ok.any():
+        if chosen is None:
             return self._lost()
-
-        # expected near the prior or the last mask moved by its motion; while searching near the last
-        # confident mask, with a spread growing with the time since
-        expect = [self._anchor if searching else self._centre + self._velocity]
-        if prior_box is not None:
-            expect.append(_centroid(prior))
-        size = np.sqrt(self._confident_area)
-        d = np.min([np.linalg.norm(cents - e, axis=1) for e in expect], axis=0)
-        d /= size * (1.5 + np.sqrt(self._since_confident))
-        best = int(np.argmax(np.where(ok, seeds * np.exp(-0.5 * d * d), -1.0)))
-        keep = ok & (np.linalg.norm(cents - cents[best], axis=1) < size)
-        chosen = _fill_holes(keep[labels].view(np.uint8))
         area = int(np.count_nonzero(chosen))
         if area < self.min_area:
             return self._lost()

@@ -102,6 +102,25 @@ def test_lost_object_is_found_by_whole_image_search(small_seq):
     assert mask_iou(mask, mask0[:, ::-1]) > 0.5
 
 
+def test_a_neighbour_of_unseen_colour_is_not_merged_in():
+    """A distractor whose colour neither model has seen (P = 0.5) touching the object makes one component too
+    big for the object; only the colours that are evidence for the object are then candidates."""
+    rgb = np.full((240, 320, 3), 127, np.uint8)
+    obj = np.zeros((240, 320), bool)
+    obj[100:140, 100:140] = True
+    rgb[obj] = (200, 30, 30)
+    nxt = rgb.copy()
+    nxt[60:180, 140:220] = (0, 200, 200)  # appears beside the object in the next frame
+    for strict, expect_iou in ((0.55, 0.9), (0.45, None)):  # 0.45 = the plain threshold: no second try
+        tracker = ColorMaskTracker(strict_threshold=strict)
+        tracker.init(rgb, obj)
+        mask = tracker.step(nxt)
+        if expect_iou is None:
+            assert not mask.any(), "without the strict threshold the merged component is refused"
+        else:
+            assert mask_iou(mask, obj) > expect_iou, f"IoU {mask_iou(mask, obj):.2f}"
+
+
 def test_adapters_name_missing_package(tmp_path, monkeypatch):
     ckpt = tmp_path / "weights.pt"
     ckpt.write_bytes(b"not a checkpoint")
