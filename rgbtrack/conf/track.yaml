@@ -22,7 +22,8 @@ mode: rgbtrack      # rgbtrack (RGB only) | paper (RGBTrack as written: binary s
                     # nudge; rgbtrack.infer.pipeline.MODES) | last_depth (ablation) | no_recovery | depth ("+ depth")
 device: cpu
 batch_size: 64      # hypotheses per network call (registration refines 252 at once)
-precision: auto     # the networks' arithmetic: auto (bf16 on AVX-512/AMX CPUs and bf16 GPUs, else fp32) | bf16 | fp16 | fp32
+precision: fp32     # the networks' arithmetic: fp32 | auto (bf16 on AVX-512/AMX CPUs and bf16 GPUs, else fp32) | bf16 | fp16
+                    # (bf16 registers 1.6x faster on an AMX Xeon but tracked held-out sequences worse: docs/results.md)
 untrained: false    # random weights of the bundle's networks (to show what training buys)
 overlay: false      # write OUT/overlay/%06d.png (3D box and axes, coloured by tracker state)
 video: false        # also OUT/overlay.mp4

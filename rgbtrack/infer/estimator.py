@@ -118,7 +118,7 @@ class PoseEstimator:
     @classmethod
     def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
                     device: str = "cpu", batch_size: int = 64, untrained: bool = False,
-                    max_size_ratio: float = 5.0, precision: str = "auto") -> PoseEstimator:
+                    max_size_ratio: float = 5.0, precision: str = "fp32") -> PoseEstimator:
         """Load a bundle (BundleError on a bad file) and a renderer for ``objects``.
 
         renderer: a backend name, or a Renderer to share (its meshes are replaced by ``objects``).
@@ -126,7 +126,7 @@ class PoseEstimator:
         max_size_ratio: refuse meshes more than this factor larger or smaller than the objects the
         bundle was trained on (when the bundle records them).
         precision: the networks' arithmetic (``rgbtrack.models.precision``: auto = bf16 where the device
-        runs it natively, else fp32).
+        runs it natively, else fp32); fp32 by default, as ``python -m rgbtrack.track``.
         """
         from rgbtrack.models.bundle import build_net
         from rgbtrack.render import make_renderer
