@@ -402,48 +402,36 @@ class ColorMaskTracker(MaskTracker):
             ok[refound] = self._similarity(idx, labels, refound) >= self.reacquire_similarity
         return labels, cents + offset, seeds, ok, too_big
 
-    def _detect(self, idx: np.ndarray, prob: np.ndarray, offset: tuple[int, int], searching: bool,
-                prior: np.ndarray | None, threshold: float):
-        """The object's mask in a window at one candidate threshold.
-
-        idx, prob, offset: as ``_components``; prior: (H, W) bool or None.
-        Returns chosen ((h, w) uint8 mask, or None: nothing found), ok (n,) bool over ``labels`` (h, w), and
-        whether to try again at ``strict_threshold``: nothing found, but a component with enough seeds was
-        too big.
-        """
-        labels, cents, seeds, ok, too_big = self._components(idx, prob, offset, searching, threshold)
-        if not ok.any():
-            return None, ok, labels, threshold < self.strict_threshold and bool(too_big.any())
-        # expected near the prior or the last mask moved by its motion; while searching near the last
-        # confident mask, with a spread growing with the time since
-        expect = [self._anchor if searching else self._centre + self._velocity]
-        if prior is not None:
-            expect.append(_centroid(prior))
-        size = np.sqrt(self._confident_area)
-        d = np.min([np.linalg.norm(cents - e, axis=1) for e in expect], axis=0)
-        d /= size * (1.5 + np.sqrt(self._since_confident))
-        best = int(np.argmax(np.where(ok, seeds * np.exp(-0.5 * d * d), -1.0)))
-        keep = ok & (np.linalg.norm(cents - cents[best], axis=1) < size)
-        return _fill_holes(keep[labels].view(np.uint8)), ok, labels, False
-
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
         prior_box = None if prior is None else _bbox(prior)
         x0, y0, x1, y1 = window = self._window(prior_box)
         idx = self._index(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
         prob = self._table.take(idx)
         searching = bool(self._missing or self._unconfirmed)
-        chosen, ok, labels, retry = self._detect(idx, prob, (x0, y0), searching, prior, self.threshold)
-        if retry:
+        labels, cents, seeds, ok, too_big = self._components(idx, prob, (x0, y0), searching, self.threshold)
+        if not ok.any() and too_big.any():
             # the object merged with a neighbour of colours seen in neither model (P = 0.5, e.g. a distractor
             # lit anew): only colours that are evidence for the object may make it
-            chosen, ok, labels, _ = self._detect(idx, prob, (x0, y0), searching, prior, self.strict_threshold)
+            labels, cents, seeds, ok, _ = self._components(idx, prob, (x0, y0), searching, self.strict_threshold)
         if window == (0, 0, *self._shape[::-1]):
             # what is not the object in a whole-image search is background, e.g. an occluder in front of it
             s = _FAR_STRIDE
             self._blend("_bg_far", idx[::s, ::s], ~ok[labels[::s, ::s]], self.bg_rate)
             self._update_table()
-        if chosen is None:
+        if not ok.any():
             return self._lost()
+
+        # expected near the prior or the last mask moved by its motion; while searching near the last
+        # confident mask, with a spread growing with the time since
+        expect = [self._anchor if searching else self._centre + self._velocity]
+        if prior_box is not None:
+            expect.append(_centroid(prior))
+        size = np.sqrt(self._confident_area)
+        d = np.min([np.linalg.norm(cents - e, axis=1) for e in expect], axis=0)
+        d /= size * (1.5 + np.sqrt(self._since_confident))
+        best = int(np.argmax(np.where(ok, seeds * np.exp(-0.5 * d * d), -1.0)))
+        keep = ok & (np.linalg.norm(cents - cents[best], axis=1) < size)
+        chosen = _fill_holes(keep[labels].view(np.uint8))
         area = int(np.count_nonzero(chosen))
         if area < self.min_area:
             return self._lost()
