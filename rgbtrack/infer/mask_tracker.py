@@ -572,8 +572,9 @@ class Sam2MaskTracker(MaskTracker):
                 raise MaskTrackerError(f"{self.checkpoint}: not a SAM2 checkpoint of {model_cfg} "
                                        f"({type(e).__name__})") from e
         video = importlib.import_module("sam2.sam2_video_predictor")
-        # one bar per frame is noise: sam2's bars go, rgbtrack's own stay
-        video.tqdm = functools.partial(video.tqdm, disable=True)
+        # one bar per frame is noise: sam2's bars go, rgbtrack's own stay (wrapped once per process)
+        if not isinstance(video.tqdm, functools.partial):
+            video.tqdm = functools.partial(video.tqdm, disable=True)
         p = self._predictor
         if importlib.util.find_spec("sam2._C") is None:
             p.fill_hole_area = 0  # its hole filling is the CUDA extension, which a CPU build has not
