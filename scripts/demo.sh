@@ -4,7 +4,7 @@
 # Held-out protocol (rgbtrack/eval/heldout.py): the training data is gen_data's seed 0, like the shipped
 # bundle's, so both are evaluated on one sequence of the new pool (seed 1000, same renderer) and one of the
 # other renderer (the same seed-1000 scenes drawn by pyrender with MSAA and shadows); neither shares a seed with any training data.
-# Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, DATA, RUNS, PY, OTHER_RENDERER.
+# Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, SEGMENTER_STEPS, DATA, RUNS, PY, OTHER_RENDERER.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -13,6 +13,7 @@ RUNS=${RUNS:-runs/demo}
 IMAGES=${IMAGES:-2000}
 REFINER_STEPS=${REFINER_STEPS:-4000}
 SCORER_STEPS=${SCORER_STEPS:-1500}
+SEGMENTER_STEPS=${SEGMENTER_STEPS:-2000}
 OTHER_RENDERER=${OTHER_RENDERER:-pyrender_hq}
 SHIPPED=rgbtrack/assets/bundles/box_cpu.pt
 
@@ -21,7 +22,10 @@ start=$(date +%s)
 "$PY" -m rgbtrack.train model=refiner data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
 "$PY" -m rgbtrack.train model=scorer data="$DATA/train" out="$RUNS/scorer" train.max_steps="$SCORER_STEPS" \
   train.batch_size=24
-"$PY" -m rgbtrack.export refiner="$RUNS/refiner" scorer="$RUNS/scorer" out="$RUNS/bundle.pt"
+"$PY" -m rgbtrack.train model=segmenter data="$DATA/train" out="$RUNS/segmenter" train.max_steps="$SEGMENTER_STEPS" \
+  train.lr=1e-3
+"$PY" -m rgbtrack.export refiner="$RUNS/refiner" scorer="$RUNS/scorer" segmenter="$RUNS/segmenter" \
+  out="$RUNS/bundle.pt"
 # One sequence per held-out set, seeds from both bundles' training pools (refused if either shares one)
 sets=$("$PY" -m rgbtrack.eval.heldout make bundle="$RUNS/bundle.pt,$SHIPPED" root="$DATA/heldout" \
   sets=new_pool,other_renderer mode=sequence n=1 other_renderer="$OTHER_RENDERER" object_set=box)

@@ -63,6 +63,7 @@ thresholds:         # rgbtrack.infer.state.LossThresholds
   theta1_px: 50.0
   theta2: 0.5
   max_dist_3d: 0.1
+  min_confidence: 0.5   # a 2D tracker's mask less confident than this is no mask (the learned tracker reports one)
 kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_trans: 0.005
   q_rot: 0.03
@@ -76,7 +77,13 @@ scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on t
   distance: null    # metres from the camera to the object centre in the first frame
   diameter: null    # the object's true diameter, metres
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
-  kind: color       # color (offline default) | sam2 | xmem
+  kind: auto        # auto: learned where the bundle holds a segmenter, else color | learned | color | sam2 | xmem
+  learned:          # the learned tracker (LearnedMaskTracker)
+    min_area: 40        # px; a smaller mask is no mask
+    min_confidence: 0.5 # mean probability under which its mask is not the next frame's prior
+    keep_fraction: 0.2  # components at least this share of the largest are kept (an object cut by an occluder)
+    redetect_every: 5   # also detect in the whole frame every N frames, and whenever the tracked mask is ...
+    sure: 0.8           # ... less confident than this; a more confident detection elsewhere replaces it
   checkpoint: null  # sam2, xmem: the weights file (e.g. sam2.1_hiera_small.pt)
   model_cfg: null   # sam2: its config in the sam2 package (e.g. configs/sam2.1/sam2.1_hiera_s.yaml)
   overrides: []     # sam2: Hydra overrides of that config, faster on a CPU: "mask_tracker.overrides=['++model.image_size=512']"

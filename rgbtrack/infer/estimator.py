@@ -21,6 +21,7 @@ from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
 from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
+from rgbtrack.models.segmenter import Segmenter
 
 
 @dataclass
@@ -99,17 +100,19 @@ WARN_SIZE_RATIO = 1.5  # a mesh this much larger or smaller than the bundle's ob
 
 
 class PoseEstimator:
-    """A bundle's refiner and scorer with one renderer holding every object's mesh.
+    """A bundle's refiner and scorer (and its segmenter, when it has one) with one renderer holding every
+    object's mesh.
 
     Objects are indices into ``objects`` (centred meshes in metres, ``ObjectModel``); poses are
     T_cam_obj of the centred mesh, (N, 4, 4) float64.
     """
 
     def __init__(self, refiner: PoseRefiner, scorer: PoseScorer, objects: list[ObjectModel],
-                 silhouette_size: int = 128, provenance: dict | None = None):
+                 silhouette_size: int = 128, provenance: dict | None = None, segmenter: Segmenter | None = None):
         if refiner.renderer is not scorer.renderer:
             raise ValueError("the refiner and the scorer must share one renderer")
         self.refiner, self.scorer = refiner, scorer
+        self.segmenter = segmenter  # the bundle's 2D segmenter, when it holds one
         self.renderer = refiner.renderer
         self.objects = list(objects)
         self.silhouette_size = silhouette_size
@@ -157,8 +160,12 @@ class PoseEstimator:
 
         ref = PoseRefiner(net("refiner"), r, entries["refiner"].inputs, device, batch_size, precision)
         sco = PoseScorer(net("scorer"), r, entries["scorer"].inputs, device, precision=precision)
+        seg = None
+        if "segmenter" in entries:
+            seg = Segmenter(net("segmenter"), entries["segmenter"].inputs, device, ref.precision)
         return cls(ref, sco, objects, provenance={"bundle": str(bundle), "untrained": untrained,
-                                                  "precision": ref.precision})
+                                                  "precision": ref.precision,
+                                                  "kinds": list(entries)}, segmenter=seg)
 
     def target(self, obs: Observation, obj: int, T: np.ndarray) -> CropTarget:
         """Hypotheses T (N, 4, 4) of object ``obj`` in ``obs``, as the networks take them."""

@@ -7,8 +7,11 @@ in the image: the ``prior`` of ``step`` (the mask rendered at the predicted pose
 
 Kinds (``make_mask_tracker``):
 
-- ``color`` (default): colour histograms of the object and its surroundings; offline, no weights, about 2 ms
-  a 640x480 frame on one core.
+- ``learned`` (the default where the bundle holds a segmenter): the bundle's own segmenter
+  (``rgbtrack.models.segmenter``), trained on gen_data's frames and visible masks; it tracks from its own
+  previous mask and detects the object anywhere when it has none (after a loss, or for ``mask=auto``).
+- ``color`` (the default otherwise): colour histograms of the object and its surroundings; offline, no weights,
+  about 2 ms a 640x480 frame on one core.
 - ``sam2``: an adapter of the SAM2 video predictor (the optional ``sam2`` extra; real checkpoints are the
   user's). Its plumbing is tested with a small randomly initialised model built from sam2's own config.
 - ``xmem``: an adapter of XMem, which is not a pip package: untested here.
@@ -84,6 +87,12 @@ def _centroid(mask: np.ndarray) -> np.ndarray:
     return np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
 
 
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two (H, W) bool masks (0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / union if union else 0.0
+
+
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
     """(h, w) uint8 0/1 -> the same with the holes of every blob filled (letters, stripes, highlights)."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -103,7 +112,14 @@ class MaskTracker(ABC):
 
     ``init`` takes the first frame and its mask; ``step`` takes each later frame and returns the object's
     mask found in it, empty when the object is not seen (fully occluded, out of the frame, lost).
+
+    After each step, ``confidence`` is the tracker's belief that the mask is the object (0..1; None for a
+    tracker that has none) and ``detected`` whether the mask was found anywhere in the image rather than
+    followed from the last one (a reappearance: recovery then starts from it alone).
     """
+
+    confidence: float | None = None
+    detected: bool = False
 
     def init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
         """Starts a sequence. rgb: (H, W, 3) uint8; mask: (H, W) bool, the object's visible pixels.
@@ -464,6 +480,76 @@ class ColorMaskTracker(MaskTracker):
         return np.zeros(self._shape, bool)
 
 
+class LearnedMaskTracker(MaskTracker):
+    """The bundle's segmenter as the 2D tracker and detector.
+
+    Each frame it segments the window around its own last mask with that mask as the prior (tracking,
+    ``Segmenter.track``); when it has no mask (the object was not seen in the last frame) or tracking finds
+    nothing, it segments the whole frame without a prior (detection: the object anywhere in the image). It
+    never sees the pose tracker's pose: the ``prior`` of ``step`` is ignored. The mask is every connected
+    component of probability >= the segmenter's threshold holding at least ``keep_fraction`` of the largest
+    one's area (an object cut in two by an occluder); ``confidence`` is its mean probability, and a mask below
+    ``min_confidence`` or ``min_area`` is not kept as the next prior.
+
+    A tracked mask can lock onto something else while the object is hidden (an occluder, a distractor), and
+    its own prior then keeps it there. So the whole frame is also segmented with no prior every
+    ``redetect_every`` frames, and on every frame whose tracked mask is less confident than ``sure``; a
+    detection that disagrees with the tracked mask (IoU < 0.5) and is more confident replaces it, as a
+    re-found object (``detected``).
+
+    Args:
+        segmenter: the bundle's Segmenter; channel: the object's output channel (``Segmenter.channel``).
+        min_area, min_confidence, keep_fraction, redetect_every, sure: see above.
+    """
+
+    def __init__(self, segmenter, channel: int = 0, min_area: int = 40, min_confidence: float = 0.5,
+                 keep_fraction: float = 0.2, redetect_every: int = 5, sure: float = 0.8):
+        if not 0 <= channel < len(segmenter.names):
+            raise MaskTrackerError(f"segmenter channel {channel}: it has {len(segmenter.names)}")
+        self.segmenter, self.channel = segmenter, int(channel)
+        self.min_area, self.min_confidence = int(min_area), float(min_confidence)
+        self.keep_fraction = float(keep_fraction)
+        self.redetect_every, self.sure = max(1, int(redetect_every)), float(sure)
+
+    def _mask(self, prob: np.ndarray) -> tuple[np.ndarray, float]:
+        """(H, W) probabilities -> (mask (H, W) bool, confidence)."""
+        on = (prob >= self.segmenter.threshold).view(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(on, connectivity=8)
+        if n <= 1:
+            return np.zeros(prob.shape, bool), 0.0
+        areas = stats[:, cv2.CC_STAT_AREA].copy()
+        areas[0] = 0  # the background
+        mask = (areas >= self.keep_fraction * areas.max())[labels]
+        if mask.sum() < self.min_area:
+            return np.zeros(prob.shape, bool), 0.0
+        return mask, float(prob[mask].mean())
+
+    def detect(self, rgb: np.ndarray) -> tuple[np.ndarray, float]:
+        """The object anywhere in rgb (H, W, 3) uint8, no prior -> (mask (H, W) bool, confidence)."""
+        return self._mask(self.segmenter.probabilities(_check_rgb(rgb))[self.channel])
+
+    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        self._last = mask
+        self._frame = 0
+        self.confidence, self.detected = 1.0, False
+
+    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+        self._frame += 1
+        mask, conf, detected = np.zeros(rgb.shape[:2], bool), 0.0, False
+        if self._last is not None:
+            mask, conf = self._mask(self.segmenter.track(rgb, self._last, self.channel))
+            if mask.any() and (conf < self.sure or self._frame % self.redetect_every == 0):
+                found, found_conf = self.detect(rgb)
+                if found.any() and found_conf > conf and _iou(found, mask) < 0.5:
+                    mask, conf, detected = found, found_conf, True
+        if not mask.any():
+            mask, conf = self.detect(rgb)
+            detected = bool(mask.any())
+        self.confidence, self.detected = conf, detected
+        self._last = mask if mask.any() and conf >= self.min_confidence else None
+        return mask
+
+
 def _import(module: str, what: str, package: str, install: str):
     try:
         return importlib.import_module(module)
@@ -672,14 +758,21 @@ class XMemMaskTracker(MaskTracker):
         return (prob.argmax(0) == 1).cpu().numpy()
 
 
-_KINDS = ("color", "sam2", "xmem")
+_KINDS = ("auto", "learned", "color", "sam2", "xmem")
 
 
-def make_mask_tracker(kind: str = "color", device: str = "cpu", checkpoint: str | Path | None = None,
-                      model_cfg: str | None = None, overrides: Sequence[str] = (), **kwargs) -> MaskTracker:
-    """A mask tracker of ``kind`` ("color", "sam2", "xmem").
+def make_mask_tracker(kind: str = "auto", device: str = "cpu", checkpoint: str | Path | None = None,
+                      model_cfg: str | None = None, overrides: Sequence[str] = (), segmenter=None,
+                      object_name: str = "", diameter: float | None = None, bundle: str = "the bundle",
+                      learned: dict | None = None, **kwargs) -> MaskTracker:
+    """A mask tracker of ``kind`` ("auto": "learned" when there is a segmenter trained on the object, else
+    "color"; "learned", "color", "sam2", "xmem").
 
     Args:
+        segmenter: the bundle's Segmenter (``PoseEstimator.segmenter``) or None; object_name, diameter: the
+            tracked object's name and size (m), which pick its channel (``Segmenter.channel``); bundle: its
+            file, for errors.
+        learned: LearnedMaskTracker's settings (min_area, min_confidence, keep_fraction).
         device: the adapters' torch device.
         checkpoint: the adapters' weights file.
         model_cfg, overrides: sam2's config name and Hydra overrides of it (``Sam2MaskTracker``).
@@ -690,6 +783,17 @@ def make_mask_tracker(kind: str = "color", device: str = "cpu", checkpoint: str 
     """
     if kind not in _KINDS:
         raise ValueError(f"mask tracker kind {kind!r}: choose one of {', '.join(_KINDS)}")
+    channel = None if segmenter is None else segmenter.channel(object_name, diameter)
+    if kind == "auto":
+        kind = "learned" if channel is not None else "color"
+    if kind == "learned":
+        if segmenter is None:
+            raise MaskTrackerError(f"mask_tracker.kind=learned: {bundle} holds no segmenter (train one with python -m "
+                                   "rgbtrack.train model=segmenter and export it with segmenter=RUNDIR)")
+        if channel is None:
+            raise MaskTrackerError(f"mask_tracker.kind=learned: the segmenter of {bundle} was trained on "
+                                   f"{', '.join(segmenter.names)}, not on {object_name!r}")
+        return LearnedMaskTracker(segmenter, channel, **(learned or {}))
     if kind == "color":
         return ColorMaskTracker(**kwargs)
     if checkpoint is None:

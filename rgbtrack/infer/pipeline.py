@@ -80,7 +80,11 @@ def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mo
     m = _mode(mode)
     settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"],
                      **m.get("track", {}))
-    mask_tracker = make_mask_tracker(device=str(cfg.device), **plain(cfg.mask_tracker)) if settings.recovery else None
+    mask_tracker = None
+    if settings.recovery:
+        o = estimator.objects[obj]
+        mask_tracker = make_mask_tracker(device=str(cfg.device), segmenter=estimator.segmenter, object_name=o.name,
+                                         diameter=o.diameter, bundle=str(cfg.bundle), **plain(cfg.mask_tracker))
     return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
                    mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
                    thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
@@ -191,6 +195,32 @@ def summarize(inp: TrackInput, frames: list[tuple[TrackState, float]], wall: flo
             "wall_s": round(wall, 2)}
 
 
+def detect_first_masks(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> None:
+    """mask=auto: the first frame's mask of each object from the bundle's detector (the segmenter with no
+    prior), in place; one-line errors for a bundle without a segmenter and for a frame where it finds
+    nothing confident. A given mask is kept."""
+    todo = [k for k, o in enumerate(inp.objects) if o.first_mask is None]
+    if not todo:
+        return
+    if est.segmenter is None:
+        raise RgbtrackError(f"mask=auto: {cfg.bundle} holds no segmenter to find the object (train one with "
+                            "python -m rgbtrack.train model=segmenter, export it with segmenter=RUNDIR, or give mask=)")
+    rgb = inp.rgb(0)
+    for k in todo:
+        obj = inp.objects[k]
+        tracker = make_mask_tracker("learned", segmenter=est.segmenter, object_name=est.objects[k].name,
+                                    diameter=est.objects[k].diameter, bundle=str(cfg.bundle),
+                                    learned=plain(cfg.mask_tracker.learned))
+        mask, conf = tracker.detect(rgb)
+        th = value(cfg.thresholds, "min_confidence", float)
+        if not mask.any() or conf < th:
+            raise RgbtrackError(f"{inp.name} frame {inp.stems[0]}: mask=auto found no confident {obj.name} (confidence "
+                                f"{conf:.2f} < {th}); give the first frame's mask with mask=FILE")
+        obj.first_mask = mask
+        log.info("%s frame %s: mask=auto found %s (%d px, confidence %.2f)", inp.name, inp.stems[0], obj.name,
+                 int(mask.sum()), conf)
+
+
 def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple[PoseEstimator, ScaleRecord | None]:
     """Rescale the mesh by the factor found on the first frame (cfg.scale.mode), re-using the renderer."""
     mode = str(cfg.scale.mode)
@@ -227,7 +257,9 @@ def run(cfg: DictConfig) -> dict:
                      cam_K=cfg.cam_K)
     if len(inp.objects) > 1 and str(cfg.scale.mode) != "none":
         raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
-    est, scale = recover_scale(cfg, inp, build_estimator(cfg, inp))
+    est = build_estimator(cfg, inp)
+    detect_first_masks(cfg, inp, est)
+    est, scale = recover_scale(cfg, inp, est)
     log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
     trackers = [build_tracker(cfg, inp, est, mode, k) for k in range(len(inp.objects))]  # its errors first
     several = len(inp.objects) > 1

@@ -28,13 +28,17 @@ class InputError(RgbtrackError):
     """A sequence that cannot be tracked as given; the message names the file."""
 
 
+AUTO_MASK = "auto"  # mask=auto: the first-frame mask comes from the bundle's detector (rgbtrack.infer.pipeline)
+
+
 @dataclass
 class TrackObject:
     """One object of a sequence: name (its output subfolder when there are several), first_mask (H, W)
-    bool, mesh_path and units (the mesh file's), obj_id (the BOP results CSV's)."""
+    bool (None with mask=auto until the detector gives it), mesh_path and units (the mesh file's), obj_id
+    (the BOP results CSV's)."""
 
     name: str
-    first_mask: np.ndarray
+    first_mask: np.ndarray | None
     mesh_path: Path
     units: str
     obj_id: int
@@ -151,6 +155,10 @@ def _as_list(files) -> list[str]:
 def _named_objects(where: Path, masks: list[str], meshes: list[str], rgb0: np.ndarray, units: str
                    ) -> list[TrackObject]:
     """Objects from files given as lists (one mask and one mesh each, named by the mask's stem)."""
+    if masks == [AUTO_MASK]:
+        if len(meshes) != 1:
+            raise InputError(f"{where}: mask=auto finds one object; give one mesh=, not {len(meshes)}")
+        return [TrackObject(where.stem, None, Path(meshes[0]), units, 1)]
     if len(masks) != len(meshes):
         raise InputError(f"{where}: {len(masks)} masks but {len(meshes)} meshes (give one mesh= per mask=)")
     names = [Path(m).stem for m in masks]
@@ -166,8 +174,12 @@ def _demo_objects(seq: DemoSequence, rgb0: np.ndarray, units: str, mesh: list[st
     mesh/<name>.obj; files given as mesh= / mask= replace them."""
     seq_dir, first = seq.seq_dir, seq.stems[0]
     single = seq_dir / DEMO_PATHS["mask"].format(stem=first)
-    if len(mask) > 1 or len(mesh) > 1:
+    if len(mask) > 1 or len(mesh) > 1 or (mask == [AUTO_MASK] and mesh):
         return _named_objects(seq_dir, mask, mesh, rgb0, units)
+    if mask == [AUTO_MASK]:
+        if seq.mesh_path is None:
+            raise InputError(f"{seq_dir / DEMO_PATHS['mesh_dir']}: no .obj mesh")
+        return [TrackObject(seq_dir.name, None, seq.mesh_path, units, 1)]
     named = sorted(seq_dir.glob(DEMO_PATHS["object_mask"].format(stem=first, name="*")))
     if mask or single.is_file() or not named:
         mask_path = Path(mask[0]) if mask else single

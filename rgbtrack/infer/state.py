@@ -49,6 +49,8 @@ class LossThresholds:
         theta2: largest relative area gap |A_mask - A_render| / max(A_render, 1).
         max_dist_3d: metres; largest distance between the pose's translation and the mask's 3D centre
             (only tested when depth gives that distance).
+        min_confidence: the 2D tracker's confidence (``MaskTracker.confidence``, 0..1) below which its mask
+            does not count as the object seen (only tested for trackers that report one).
     Defaults: the ``thresholds`` node of conf/track.yaml.
     """
 
@@ -56,9 +58,10 @@ class LossThresholds:
     theta1_px: float = _DEFAULTS["theta1_px"]
     theta2: float = _DEFAULTS["theta2"]
     max_dist_3d: float = _DEFAULTS["max_dist_3d"]
+    min_confidence: float = _DEFAULTS["min_confidence"]
 
     def __post_init__(self):
-        for name in ("min_mask_area", "theta1_px", "theta2", "max_dist_3d"):
+        for name in ("min_mask_area", "theta1_px", "theta2", "max_dist_3d", "min_confidence"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value}")
@@ -73,9 +76,11 @@ class FrameCheck:
         center_px: pixels between the mask's centre and the pose's projected centre, None when either is unknown.
         area_gap: |A_mask - A_render| / max(A_render, 1), None without a rendered area.
         dist_3d: metres between the pose's translation and the mask's 3D centre, None without depth.
-        visible: mask_area >= min_mask_area.
+        visible: mask_area >= min_mask_area, and the 2D tracker's confidence >= min_confidence where it has one.
         ok: visible and every available test passed.
-        reasons: names of the failed tests, from "mask_small", "center_jump", "area_gap", "dist_3d".
+        reasons: names of the failed tests, from "mask_small", "low_confidence", "center_jump", "area_gap",
+            "dist_3d".
+        confidence: the 2D tracker's confidence, None for a tracker without one.
     """
 
     mask_area: int
@@ -85,6 +90,7 @@ class FrameCheck:
     visible: bool
     ok: bool
     reasons: tuple[str, ...]
+    confidence: float | None = None
 
 
 def check_frame(
@@ -94,15 +100,17 @@ def check_frame(
     render_area: float | None,
     th: LossThresholds,
     dist_3d: float | None = None,
+    confidence: float | None = None,
 ) -> FrameCheck:
     """Run the loss tests on one frame.
 
     mask_area: pixels in the observed mask. mask_center: (2,) pixel centre of the mask, or None.
     pred_center: (2,) pixel projection of the pose's object centre, or None (e.g. behind the camera).
     render_area: pixels covered by the mesh rendered at the pose, or None. dist_3d: metres, see
-    ``LossThresholds.max_dist_3d``, or None without depth.
+    ``LossThresholds.max_dist_3d``, or None without depth. confidence: the 2D tracker's (0..1), or None.
 
-    An invisible object fails only "mask_small": its centre and area are noise, so the other tests
+    A mask the 2D tracker is not confident of counts as no mask ("low_confidence"). An invisible object
+    fails only "mask_small" (or "low_confidence"): its centre and area are noise, so the other tests
     are not applied (their numbers are still reported).
     """
     mask_area = int(mask_area)
@@ -112,9 +120,12 @@ def check_frame(
     area_gap = None if render_area is None else abs(mask_area - float(render_area)) / max(float(render_area), 1.0)
     dist_3d = None if dist_3d is None else float(dist_3d)
 
-    visible = mask_area >= th.min_mask_area
-    if not visible:
+    confident = confidence is None or confidence >= th.min_confidence
+    visible = mask_area >= th.min_mask_area and confident
+    if mask_area < th.min_mask_area:
         reasons = ("mask_small",)
+    elif not confident:
+        reasons = ("low_confidence",)
     else:
         failed = [
             ("center_jump", center_px is not None and center_px > th.theta1_px),
@@ -122,7 +133,8 @@ def check_frame(
             ("dist_3d", dist_3d is not None and dist_3d > th.max_dist_3d),
         ]
         reasons = tuple(name for name, fail in failed if fail)
-    return FrameCheck(mask_area, center_px, area_gap, dist_3d, visible, visible and not reasons, reasons)
+    return FrameCheck(mask_area, center_px, area_gap, dist_3d, visible, visible and not reasons, reasons,
+                      None if confidence is None else float(confidence))
 
 
 class TrackStateMachine:

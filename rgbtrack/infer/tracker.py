@@ -108,7 +108,8 @@ class FrameResult:
     T_cam_obj: (4, 4) in the user's mesh frame, metres; state: after this frame; score: the scorer's
     logit when it ran (registration, recovery, score_frames), else None; predicted: the pose is the
     filter's prediction (no trusted measurement this frame); check: the loss tests; mask_area: pixels
-    of the 2D tracker's mask; times: seconds per stage.
+    of the 2D tracker's mask; refined: (4, 4) the pose the loss tests judged (the refined or recovered pose,
+    user's mesh frame), None when none was; times: seconds per stage.
     """
 
     T_cam_obj: np.ndarray
@@ -119,6 +120,7 @@ class FrameResult:
     mask_area: int = 0
     area_depth: bool = False
     rotation_switch: bool = False
+    refined: np.ndarray | None = None
     times: dict[str, float] = field(default_factory=dict)
 
 
@@ -281,7 +283,11 @@ class Tracker:
                 c = backproject(ms.centre[None], np.array([np.median(d)]), obs.K)[0]
                 dist_3d = float(np.linalg.norm(T[:3, 3] - c))
         self._render_area = float(sil.area[0])
-        return check_frame(ms.area, ms.centre, pred_centre, self._render_area, self.th, dist_3d)
+        return check_frame(ms.area, ms.centre, pred_centre, self._render_area, self.th, dist_3d, self._confidence())
+
+    def _confidence(self) -> float | None:
+        """The 2D tracker's confidence in its last mask (None for trackers that report none)."""
+        return None if self.mask_tracker is None else self.mask_tracker.confidence
 
     def _clear_of_border(self, ms) -> bool:
         """The mask's box stays off the image border (its area is then the whole visible silhouette)."""
@@ -348,10 +354,12 @@ class Tracker:
             check = self._check(obs, T_ref, ms, pred_centre if self.settings.theta1_ref == "prediction" else None)
             state = self.sm.after_track(check)
         else:
-            check = check_frame(ms.area, ms.centre, pred_centre, None, self.th)  # only visibility matters here
+            # only visibility matters here
+            check = check_frame(ms.area, ms.centre, pred_centre, None, self.th, confidence=self._confidence())
             state = self.sm.when_lost(check)
         t = timer("checks", t)
         T_out, predicted, fused, switched = T_pred, True, False, False
+        judged = T_ref  # the tracked pose the loss tests judged (None unless TRACKING before this frame)
         if state == TrackState.TRACKING:
             every = self.settings.rotation_check_every
             if every and self.frame % every == 0:
@@ -373,6 +381,7 @@ class Tracker:
         elif state == TrackState.RECOVERING:
             T_rec, score = self.recover(obs, T_pred, ms)
             check = self._check(obs, T_rec, ms, None)
+            judged = T_rec
             state = self.sm.after_recovery(check)
             timer("recovery", t)
             if state == TrackState.TRACKING:
@@ -388,15 +397,18 @@ class Tracker:
         self.T = T_out
         self.frame += 1
         return self._result(T_out, state, score=score, predicted=predicted, check=check, mask_area=ms.area,
-                            area_depth=fused, rotation_switch=switched, times=timer.times)
+                            area_depth=fused, rotation_switch=switched, times=timer.times,
+                            refined=None if judged is None else judged @ self.model.T_centred_user)
 
-    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms, z: float | None = None) -> np.ndarray:
+    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms, z: float | None = None,
+                            around_prediction: bool = True) -> np.ndarray:
         """~``recovery_hypotheses`` poses at the mask centre and depth z (default the prediction's): the
-        predicted rotation, the grid rotations nearest to it, and an even spread over the rest of the grid."""
+        predicted rotation, the grid rotations nearest to it, and an even spread over the rest of the grid;
+        ``around_prediction`` False: the predicted rotation and an even spread over the whole grid."""
         n = self.settings.recovery_hypotheses
         R_grid = self.registrar.grid(self.obj)
         cos = np.einsum("nij,ij->n", R_grid, T_pred[:3, :3])  # trace(R_pred^T R_i): larger = closer
-        near = np.argsort(-cos)[: (n - 1) // 2]
+        near = np.argsort(-cos)[: (n - 1) // 2] if around_prediction else np.zeros(0, int)
         rest = np.setdiff1d(np.arange(len(R_grid)), near)
         spread = rest[np.linspace(0, len(rest) - 1, n - 1 - len(near)).round().astype(int)]
         R = np.concatenate([T_pred[None, :3, :3], R_grid[near], R_grid[spread]])
@@ -408,12 +420,26 @@ class Tracker:
         """Re-register around the prediction: refine and score the recovery hypotheses, then, where the
         reappeared mask is the object's whole silhouette (``area_distance`` against the prediction's render),
         start them at the depth its area implies (recovery_depth "mask") and let the area correct their depth
-        as registration does (the prediction's z drifts while tracking is bad); -> (best, score)."""
+        as registration does (the prediction's z drifts while tracking is bad); -> (best, score).
+
+        A mask the 2D tracker found anywhere in the image (``MaskTracker.detected``: the object reappeared, or
+        entered the frame) starts a re-registration from that mask alone: rotations spread over the whole
+        grid, at the depth its area implies where it can (else the prediction's), not a search around a
+        prediction that went stale while the object was away."""
         it = self.settings.recovery_iterations
         with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
         s = self.settings
         whole = False
         z = None
+        if self.mask_tracker is not None and self.mask_tracker.detected:
+            d = self.area_distance(T_pred, ms, float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0]),
+                                   max_gap=None)
+            if d is not None:
+                z = T_pred[2, 3] * d / float(np.linalg.norm(T_pred[:3, 3]))
+            hyps = self.recovery_hypotheses(obs, T_pred, ms, z, around_prediction=False)
+            T, scores = self.registrar.refine_score(with_mask, self.obj, hyps, it)
+            i = int(np.argmax(scores))
+            return T[i], float(scores[i])
         if s.recovery_depth == "mask" or s.recovery_depth_rounds:
             d = self.area_distance(T_pred, ms, float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0]),
                                    max_gap=None)

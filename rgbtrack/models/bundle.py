@@ -1,7 +1,8 @@
 """Model bundles: trained weights with everything inference needs to use them, in one checked file.
 
-A bundle holds one entry per network kind ("refiner", "scorer"). A training run writes a bundle with
-its own network; ``python -m rgbtrack.export`` joins a refiner run and a scorer run into one.
+A bundle holds one entry per network kind ("refiner", "scorer", optionally "segmenter"). A training run writes a
+bundle with its own network; ``python -m rgbtrack.export`` joins a refiner run, a scorer run and optionally a
+segmenter run into one.
 """
 
 from __future__ import annotations
@@ -20,12 +21,18 @@ from rgbtrack.errors import RgbtrackError
 
 BUNDLE_FORMAT = "rgbtrack-bundle"
 BUNDLE_VERSION = 1
-KINDS = ("refiner", "scorer")
+KINDS = ("refiner", "scorer", "segmenter")
 
 
 BUNDLE_FILE = "bundle.pt"  # what a training run writes into its folder
-# Network arguments that bundles saved before they existed lack, and the value those networks were built with.
+# Network arguments that bundles saved before they existed lack, and the value those networks were built with
+# (the refiner's and the scorer's; the segmenter came later).
 LEGACY_NET = {"positions": "1d"}
+
+
+def with_legacy(kind: str, net: dict) -> dict:
+    """A recorded network config completed with ``LEGACY_NET`` where that kind's older bundles lack it."""
+    return {**LEGACY_NET, **net} if kind in ("refiner", "scorer") else dict(net)
 
 
 class BundleError(RgbtrackError):
@@ -37,10 +44,11 @@ class ModelEntry:
     """One trained network.
 
     Attributes:
-        kind: "refiner" or "scorer".
-        net: constructor arguments of the network (RefineNet / ScoreNet).
+        kind: "refiner", "scorer" or "segmenter".
+        net: constructor arguments of the network (RefineNet / ScoreNet / SegNet).
         inputs: how crops are made: crop_size, crop_ratio, depth_input, validity, min_depth, and for the
-            refiner rot_rep and rot_normalizer (radians).
+            refiner rot_rep and rot_normalizer (radians); the segmenter's: input_hw, obj_ids, names (one per
+            output channel), threshold.
         state_dict: the weights.
         provenance: data folder, steps, samples seen, validation metrics, config.
     """
@@ -66,11 +74,14 @@ def build_net(kind: str, net: dict) -> torch.nn.Module:
     """A fresh (untrained) network of ``kind`` from its constructor arguments."""
     from rgbtrack.models.refiner import RefineNet
     from rgbtrack.models.scorer import ScoreNet
+    from rgbtrack.models.segmenter import SegNet
 
     if kind == "refiner":
         return RefineNet(**net)
     if kind == "scorer":
         return ScoreNet(**net)
+    if kind == "segmenter":
+        return SegNet(**net)
     raise BundleError(f"unknown network kind {kind!r} (use {' or '.join(KINDS)})")
 
 
@@ -129,7 +140,7 @@ def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, Mo
     entries = {}
     for kind, e in raw.get("models", {}).items():
         try:
-            entry = ModelEntry(kind=e["kind"], net={**LEGACY_NET, **e["net"]}, inputs=e["inputs"],
+            entry = ModelEntry(kind=e["kind"], net=with_legacy(e["kind"], e["net"]), inputs=e["inputs"],
                                state_dict=e["state_dict"], provenance=e.get("provenance", {}))
             digest = e["sha256"]
         except (KeyError, TypeError) as err:

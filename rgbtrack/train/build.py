@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,14 @@ from rgbtrack.train.samples import (
     list_instances,
     load_cache,
     split_scenes,
+)
+from rgbtrack.train.segmentation import (
+    OccluderSpec,
+    PriorSpec,
+    SegCacheSpec,
+    SegmenterTask,
+    build_seg_cache,
+    load_seg_cache,
 )
 from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
 from rgbtrack.train.unroll import UnrollPool, UnrollSpec
@@ -101,7 +110,8 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
     elif m.kind == "scorer":
         task = ScorerTask(inputs, value(m, "margin", float), hyp, refiner)
     else:
-        raise ConfigError(f"model.kind: unknown model kind {m.kind!r} (use model=refiner or model=scorer)")
+        raise ConfigError(f"model.kind: unknown model kind {m.kind!r} (use model=refiner, model=scorer or "
+                          "model=segmenter)")
     return task, net, hyp
 
 
@@ -155,6 +165,67 @@ def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, t
             "config": OmegaConf.to_container(cfg, resolve=True)}
 
 
+def segmenter_task(cfg: DictConfig, objects) -> tuple[SegmenterTask, dict]:
+    """The segmenter's task and network arguments: one output channel per object of ``cfg.obj_ids`` (default
+    every object of the data), in obj_id order."""
+    m = cfg.model
+    ids = sorted(objects) if cfg.obj_ids is None else sorted(int(i) for i in cfg.obj_ids)
+    missing = [i for i in ids if i not in objects]
+    if missing:
+        raise ConfigError(f"obj_ids: {missing} are not objects of the data (it has {sorted(objects)})")
+    hw = build(_InputHW, {"input_hw": m.input_hw}, where="model").input_hw
+    inputs = {"input_hw": list(hw), "crop_scale": value(m, "crop_scale", float), "obj_ids": ids,
+              "names": [objects[i].name for i in ids],
+              "diameters": [float(objects[i].diameter) for i in ids], "threshold": value(m, "threshold", float)}
+    task = SegmenterTask(inputs, build(PriorSpec, m.prior, where="model.prior"),
+                         build(OccluderSpec, m.occluders, where="model.occluders"), value(m, "w_iou", float),
+                         plain(m.augment_overrides))
+    return task, {"n_objects": len(ids), "widths": [int(w) for w in m.widths]}
+
+
+@dataclass(frozen=True)
+class _InputHW:
+    input_hw: tuple[int, int]
+
+    def __post_init__(self):
+        if min(self.input_hw) < 32 or self.input_hw[0] % 32 or self.input_hw[1] % 32:
+            raise ValueError(f"input_hw must be multiples of 32, got {list(self.input_hw)}")
+
+
+def run_segmenter(cfg: DictConfig, hw: Hardware, loop: LoopSettings, augment: AugmentSpec, data: Path, ds,
+                  objects) -> dict:
+    """The segmenter's run: its frame caches (training and validation scenes), then the loop."""
+    task, net = segmenter_task(cfg, objects)
+    train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
+    lead = not dist.is_initialized() or dist.get_rank() == 0
+    t0 = time.perf_counter()
+    specs = [SegCacheSpec(tuple(s), tuple(task.inputs["obj_ids"]), tuple(task.inputs["input_hw"]))
+             for s in (train_scenes, val_scenes)]
+    if lead:
+        for spec in specs:
+            build_seg_cache(data, spec, progress=bool(cfg.progress))
+    if dist.is_initialized():
+        dist.barrier()
+    cache = load_seg_cache(data / CACHE_DIR / specs[0].key())
+    cache_s = time.perf_counter() - t0
+    val = None
+    if lead:
+        frames = task.val_frames(load_seg_cache(data / CACHE_DIR / specs[1].key()), value(cfg.model, "val_frames", int),
+                                 value(cfg, "seed", int))
+        val = (frames, lambda: None)
+        log.info("segmenter cache %s: %d frames, %.2f GB, ready in %.1f s; %d validation frames", specs[0].key(),
+                 len(cache["rgb"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
+    prov = provenance(cfg, data, data / CACHE_DIR / specs[0].key(), len(cache["rgb"]), train_scenes, val_scenes,
+                      objects)
+    trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
+                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
+    t1 = time.perf_counter()
+    result = trainer.fit()
+    result.update(train_seconds=round(time.perf_counter() - t1, 1), cache_seconds=round(cache_s, 1),
+                  samples_seen=trainer.step * loop.batch_size * trainer.world)
+    return result
+
+
 def run(cfg: DictConfig) -> dict:
     """Build the cache, the validation frames and the trainer from a composed train config, and train."""
     hw = init_distributed(build(Hardware, cfg.trainer, where="trainer"))
@@ -166,6 +237,8 @@ def run(cfg: DictConfig) -> dict:
     data = Path(cfg.data)
     ds = check_data_dir(data)
     objects = load_dataset_objects(data)
+    if cfg.model.kind == "segmenter":
+        return run_segmenter(cfg, hw, loop, augment, data, ds, objects)
     hyp_refiner = hypothesis_refiner(cfg, hypotheses_from_config(cfg.model.hypotheses))
     task, net, hyp = task_from_config(cfg, objects, hyp_refiner)
     unroll = unroll_spec(cfg)

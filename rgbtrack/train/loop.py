@@ -23,8 +23,8 @@ from tqdm import tqdm
 from rgbtrack.config import yaml_defaults
 from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.models.bundle import LEGACY_NET, BundleError, ModelEntry, build_net, load_bundle, save_bundle
-from rgbtrack.models.info import count_parameters, describe
+from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bundle, save_bundle, with_legacy
+from rgbtrack.models.info import count_parameters
 from rgbtrack.models.precision import autocast, resolve_precision
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.tasks import concat_batches, make_batch
@@ -206,7 +206,7 @@ class Trainer:
             entry = load_bundle(path, require=(self.task.kind,))[self.task.kind]
         except BundleError as e:
             raise TrainError(f"init: {e}") from None
-        if entry.net != {**LEGACY_NET, **self.net_args}:
+        if entry.net != with_legacy(self.task.kind, self.net_args):
             raise TrainError(f"init={path}: its {self.task.kind} network {entry.net} is not this run's "
                              f"{self.net_args}; set size= and model.* as it was trained")
         self.model.load_state_dict(entry.state_dict)
@@ -221,10 +221,10 @@ class Trainer:
         """This process's batch of ``step``: seeded rows of the cache (and of the pool, once it has pairs),
         augmented with seeded draws."""
         n_pool = self.pool_items_at(step)
-        rows = step_rows(len(self.cache["rgb_A"]), self.items_per_step - n_pool, self.seed, step, self.rank,
+        rows = step_rows(self.task.n_items(self.cache), self.items_per_step - n_pool, self.seed, step, self.rank,
                          self.world)
         g = _step_generator(self.seed, step, self.rank)
-        batch = make_batch(self.cache, rows, self.task.inputs, self.augment, g, self.device)
+        batch = self.task.make_batch(self.cache, rows, self.augment, g, self.device)
         if n_pool:
             later = make_batch(self.pool.arrays, self.pool.rows(n_pool, self.seed, step, self.rank),
                                self.task.inputs, self.augment, g, self.device)
@@ -260,7 +260,7 @@ class Trainer:
 
     @property
     def items_per_step(self) -> int:
-        return max(1, self.loop.batch_size // self.cache["rgb_A"].shape[1])
+        return self.task.items_per_step(self.loop.batch_size, self.cache)
 
     # ---- validation and logging (rank 0) ----------------------------------------------------------------
 
@@ -279,10 +279,7 @@ class Trainer:
         return {k: float(v) for k, v in m.items()}
 
     def _log_images(self, tb) -> None:
-        b = self._last_batch
-        k = min(8, len(b.A))
-        grid = torch.cat([b.A[:k, :3], b.B[:k, :3]], 0).float().cpu().clamp(0, 1)
-        tb.add_images("crops/rendered_A_top_observed_B_bottom", grid, self.step)
+        self.task.log_images(tb, self._last_batch, self.step)
         if self.val is not None and self.task.kind == "refiner":
             tb.add_image("val/before_after", self.task.overlays(self.model, self.val[0], self.renderer(),
                                                                  self.seed, self.device), self.step,
@@ -301,11 +298,9 @@ class Trainer:
                      f" with the weights of {self.init}" if self.init is not None else "")
         tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step) if lead else None
         if lead:
-            crop = self.task.inputs["crop_size"]
-            gs = self.cache["rgb_A"].shape[1] if self.task.kind == "scorer" else None
-            self.provenance["model"] = describe(self.model, crop, self.net_args["in_channels"], gs)
+            self.provenance["model"] = self.task.describe(self.model)
             log.info("%s%s; %d cache items; %d processes; %s on %s", self.provenance["model"],
-                     f"; resumed at step {self.step}" if resumed else "", len(self.cache["rgb_A"]), self.world,
+                     f"; resumed at step {self.step}" if resumed else "", self.task.n_items(self.cache), self.world,
                      self.hw.precision, self.device)
         bar = tqdm(total=self.loop.max_steps, initial=self.step, desc=f"train {self.task.kind}", unit="step",
                    disable=not (lead and self.progress))
@@ -355,8 +350,8 @@ class Trainer:
         state = (torch.load(best_path, map_location="cpu", weights_only=False)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
-                **pairs_seen(len(self.cache["rgb_A"]), lambda s: self.items_per_step - self.pool_items_at(s), self.seed,
-                             self.step, self.world),
+                **pairs_seen(self.task.n_items(self.cache), lambda s: self.items_per_step - self.pool_items_at(s),
+                             self.seed, self.step, self.world),
                 **({} if self.pool is None else self.pool.provenance(self.step, self.items_per_step)),
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,

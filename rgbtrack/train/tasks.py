@@ -114,7 +114,35 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSe
     return frames
 
 
-class RefinerTask:
+class _PairTask:
+    """What the loop asks of a task whose cache holds crop pairs (rgb_A: (N, L, S, S, 3), L pairs an item)."""
+
+    inputs: dict
+
+    def n_items(self, cache: dict) -> int:
+        return len(cache["rgb_A"])
+
+    def items_per_step(self, batch_size: int, cache: dict) -> int:
+        return max(1, batch_size // cache["rgb_A"].shape[1])
+
+    def make_batch(self, cache: dict, idx: np.ndarray, augment: AugmentSpec | None, g: torch.Generator,
+                   device: torch.device) -> PairBatch:
+        return make_batch(cache, idx, self.inputs, augment, g, device)
+
+    def describe(self, model) -> str:
+        from rgbtrack.models.info import describe
+
+        gs = self.hypotheses.group_size if self.kind == "scorer" else None
+        return describe(model, self.inputs["crop_size"], 7 if self.inputs["validity"] else 6, gs)
+
+    @staticmethod
+    def log_images(tb, batch: PairBatch, step: int) -> None:
+        k = min(8, len(batch.A))
+        grid = torch.cat([batch.A[:k, :3], batch.B[:k, :3]], 0).float().cpu().clamp(0, 1)
+        tb.add_images("crops/rendered_A_top_observed_B_bottom", grid, step)
+
+
+class RefinerTask(_PairTask):
     """The point-matching loss (or L2 / L1 on the pose update); validation refines start poses drawn as in
     training 1..k times and reports ADD-S and errors.
 
@@ -230,7 +258,7 @@ def pose_error_table(poses: np.ndarray, frames: list[ValFrame]) -> np.ndarray:
     return np.array([[pose_errors(T, f) for T, f in zip(P, frames, strict=True)] for P in poses])
 
 
-class ScorerTask:
+class ScorerTask(_PairTask):
     """Pairwise hinge within each group; validation: how often the top-scored hypothesis is right.
 
     refiner: the ModelEntry that refines grid hypotheses (``hypotheses.source`` "grid"), in validation too.

@@ -84,7 +84,7 @@ def test_streamed_masks_are_sam2s_offline_masks(checkpoint, video):
 def test_builds_inside_a_hydra_app_and_leaves_its_state(checkpoint):
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         Sam2MaskTracker(checkpoint, CONFIG, overrides=SMALL)
-        assert compose("track").mask_tracker.kind == "color"  # the app's config path is still the one used
+        assert compose("track").mask_tracker.kind == "auto"  # the app's config path is still the one used
 
 
 def test_bad_inputs_are_one_line_errors(checkpoint, tmp_path):

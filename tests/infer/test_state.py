@@ -146,3 +146,12 @@ def test_illegal_calls_raise():
     with pytest.raises(ValueError, match="after_recovery"):
         sm.after_recovery(OK)  # one recovery check per frame
     assert sm.state is TrackState.RECOVERING
+
+
+def test_a_mask_the_2d_tracker_doubts_counts_as_no_mask():
+    """The loss tests read the 2D tracker's confidence beside the mask's area."""
+    sure = check_frame(500, CENTER, CENTER, 500.0, TH, confidence=0.9)
+    assert sure.ok and sure.confidence == 0.9
+    doubt = check_frame(500, CENTER, CENTER, 500.0, TH, confidence=TH.min_confidence - 0.01)
+    assert not doubt.visible and doubt.reasons == ("low_confidence",)
+    assert check_frame(500, CENTER, CENTER, 500.0, TH).ok  # a tracker without confidence: the area alone

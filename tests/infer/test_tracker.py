@@ -226,3 +226,27 @@ def test_bf16_networks_move_poses_by_well_under_the_tracking_error(estimator, bo
     assert moved < 0.25 * err, (moved, err)
     with pytest.raises(ValueError, match="precision"):
         PoseEstimator.from_bundle(SHIPPED_BUNDLE, [box_object], renderer=estimator.renderer, precision="int8")
+
+
+@pytest.mark.slow
+def test_an_object_that_reappears_elsewhere_is_registered_from_the_detectors_mask(estimator, box_seq, box_object,
+                                                                                  first_registration):
+    """With the bundle's segmenter as the 2D tracker: after blank frames the box comes back where the filter
+    does not expect it (ten frames of fast motion later); the detector finds it anywhere, and recovery starts
+    from its mask alone (rotations over the whole grid at the mask's centre), not around the stale prediction."""
+    s = TrackSettings()
+    mt = make_mask_tracker("auto", segmenter=estimator.segmenter, object_name=box_object.name,
+                           diameter=box_object.diameter)
+    tr = Tracker(estimator, 0, box_seq.K, box_seq.rgb(0).shape[:2], registrar=_Replay(estimator, first_registration),
+                 mask_tracker=mt, kalman=PoseKalman(), settings=s)
+    tr.register(box_seq.rgb(0), box_seq.mask(0))
+    for i in range(1, 5):
+        assert tr.track(box_seq.rgb(i)).state == TrackState.TRACKING
+    for _ in range(3):
+        assert tr.track(np.zeros_like(box_seq.rgb(0))).state == TrackState.LOST
+    res = tr.track(box_seq.rgb(15))
+    assert mt.detected and res.state in (TrackState.TRACKING, TrackState.RECOVERING)
+    for i in (16, 17):
+        res = tr.track(box_seq.rgb(i))
+    assert res.state == TrackState.TRACKING
+    assert _adds_user(res.T_cam_obj, box_seq, box_object, 17) < 0.25 * box_object.diameter
