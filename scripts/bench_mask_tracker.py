@@ -121,8 +121,9 @@ def run_sequence(seq: DemoSequence, gt_dir: Path, make_tracker, prior: str, shif
             "occluded": occluded, "ms": 1000 * float(np.mean(times)), "refind": refind}
 
 
-def false_losses(seq_dir: Path, gt_dir: Path, args: dict) -> tuple[int, int]:
-    """The pose tracker on one sequence: (frames whose loss tests fail a pose within 0.1 d, visible frames)."""
+def false_losses(seq_dir: Path, gt_dir: Path, args: dict) -> tuple[int, int, int, int]:
+    """The pose tracker on one sequence: (frames whose loss tests fail a pose within 0.1 d, visible frames,
+    visible frames whose loss tests failed, visible frames whose judged pose was within 0.1 d)."""
     cfg = compose("track", [f"seq={seq_dir}", f"bundle={args['bundle']}", "out=unused", "units=m", "progress=false",
                             f"mask_tracker.kind={args['kind']}"])
     inp = open_input(seq_dir, units="m")
@@ -131,24 +132,28 @@ def false_losses(seq_dir: Path, gt_dir: Path, args: dict) -> tuple[int, int]:
     seq = DemoSequence(seq_dir)
     pts = tracker.model.model_points()
     d = tracker.model.diameter
-    counts = [0, 0]
+    counts = [0, 0, 0, 0]
 
     def on_frame(i, res, tr):
         if i == 0 or _gt_mask(gt_dir, "mask_visib", i).sum() < SEEN_PX:
             return
         counts[1] += 1
-        if res.check is not None and not res.check.ok and res.refined is not None:
+        failed = res.check is not None and not res.check.ok
+        counts[2] += failed
+        if res.refined is not None:
             T_gt, T = seq.gt_pose(i) @ tr.model.T_centred_user, res.refined @ tr.model.T_centred_user
-            counts[0] += adds(T[:3, :3], T[:3, 3], T_gt[:3, :3], T_gt[:3, 3], pts) < 0.1 * d
+            good = adds(T[:3, :3], T[:3, 3], T_gt[:3, :3], T_gt[:3, 3], pts) < 0.1 * d
+            counts[3] += good
+            counts[0] += good and failed
 
     with tempfile.TemporaryDirectory() as tmp:
         track_sequence(tracker, inp, TrackOutput.create(Path(tmp) / "out"), False, progress=False, on_frame=on_frame)
-    return counts[0], counts[1]
+    return tuple(counts)
 
 
 def score_folder(root: Path, args: dict, make_tracker, n: int | None = None) -> None:
     """Prints each sequence's scores of the gen_data sequence folder ``root`` (its first ``n``), then the means."""
-    results, refind, losses = [], [], [0, 0]
+    results, refind, losses = [], [], np.zeros(4, int)
     split = GEN_SPLIT["sequence"]
     for scene_id in BopDataset(root, split=split).scene_ids()[:n]:
         seq_dir = root / GEN_PATHS["sequence"].format(scene_id=scene_id)
@@ -159,16 +164,17 @@ def score_folder(root: Path, args: dict, make_tracker, n: int | None = None) -> 
         refind += r["refind"]
         extra = ""
         if args["losses"] == "1":
-            f, v = false_losses(seq_dir, gt_dir, args)
-            losses = [losses[0] + f, losses[1] + v]
-            extra = f"  false losses {f}/{v}"
+            c = false_losses(seq_dir, gt_dir, args)
+            losses += c
+            extra = f"  false losses {c[0]}/{c[1]} (losses {c[2]}, poses within 0.1 d {c[3]})"
         print(f"{scene_id:06d}  iou {r['iou']:.3f}  seen {r['seen']:.3f} of {r['visible']} visible  "
               f"fp {r['fp']}/{r['occluded']} occluded  refind {r['refind']}  ms {r['ms']:.2f}{extra}")
     found = [x for x in refind if x is not None]
     line = (f"reappearances {len(refind)}: found again within 2 frames {sum(x <= 2 for x in found)}, "
             f"never {len(refind) - len(found)}")
     if args["losses"] == "1":
-        line += f"; false loss reports {losses[0]}/{losses[1]} visible frames ({losses[0] / max(losses[1], 1):.1%})"
+        line += (f"; false loss reports {losses[0]}/{losses[1]} visible frames ({losses[0] / max(losses[1], 1):.1%}; "
+                 f"losses {losses[2]}, poses within 0.1 d {losses[3]})")
     print(line)
     print(f"iou {np.mean([r['iou'] for r in results]):.3f} ms {np.mean([r['ms'] for r in results]):.2f}")
 

@@ -296,7 +296,8 @@ class Trainer:
         if lead and not resumed:
             log.info("no checkpoint in %s: starting from step 0%s", self.ckpt_dir,
                      f" with the weights of {self.init}" if self.init is not None else "")
-        tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step) if lead else None
+        # A checkpoint at step N follows that step's logs: a resumed run drops only what came after it.
+        tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resumed else None) if lead else None
         if lead:
             self.provenance["model"] = self.task.describe(self.model)
             log.info("%s%s; %d cache items; %d processes; %s on %s", self.provenance["model"],

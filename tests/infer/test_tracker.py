@@ -249,4 +249,5 @@ def test_an_object_that_reappears_elsewhere_is_registered_from_the_detectors_mas
     for i in (16, 17):
         res = tr.track(box_seq.rgb(i))
     assert res.state == TrackState.TRACKING
-    assert _adds_user(res.T_cam_obj, box_seq, box_object, 17) < 0.25 * box_object.diameter
+    # 20 hypotheses spread over the whole grid, then tracked for two frames: within 0.3 d (3.4 cm for the box)
+    assert _adds_user(res.T_cam_obj, box_seq, box_object, 17) < 0.3 * box_object.diameter

@@ -63,7 +63,7 @@ def test_occluders_hide_the_object_and_leave_the_target():
 
 
 SEG = ["model=segmenter", "model.input_hw=[96,128]", "model.widths=[8,16,16,24,24]", "model.val_frames=8",
-       "train.batch_size=8", "train.lr=2e-3", "train.warmup_steps=5", "train.log_every=1", "train.val_every=1000",
+       "train.batch_size=8", "train.lr=5e-3", "train.warmup_steps=5", "train.log_every=1", "train.val_every=1000",
        "train.image_every=1000", "progress=false"]
 
 
@@ -72,7 +72,7 @@ def seg_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("seg")
     data = root / "gen"
     run_cli("gen_data", "n=30", f"out={data}", "scene=small", "object_set=box", "progress=false")
-    proc = run_cli("train", f"data={data}", f"out={root / 'run'}", "train.max_steps=60", *SEG)
+    proc = run_cli("train", f"data={data}", f"out={root / 'run'}", "train.max_steps=100", *SEG)
     return data, root / "run", json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -80,19 +80,19 @@ def seg_run(tmp_path_factory):
 def test_segmenter_training_lowers_the_loss_and_ends_with_a_bundle(seg_run):
     _, run, res = seg_run
     loss = _scalars(run, "train/loss")
-    assert len(loss) == 60 and loss[-10:].mean() < 0.8 * loss[:10].mean(), loss
+    assert len(loss) == 100 and loss[-10:].mean() < 0.8 * loss[:10].mean(), loss
     entry = load_bundle(run / "bundle.pt", require=("segmenter",))["segmenter"]
     assert entry.inputs["input_hw"] == [96, 128] and entry.inputs["obj_ids"] == [1]
-    assert entry.provenance["samples_seen"] == 60 * 8 and "iou" in res["last_val"]
+    assert entry.provenance["samples_seen"] == 100 * 8 and "iou" in res["last_val"]
 
 
 @pytest.mark.slow
 def test_segmenter_run_resumes_where_it_stopped(seg_run, tmp_path):
     data, run, _ = seg_run
-    proc = run_cli("train", f"data={data}", f"out={run}", "train.max_steps=70", *SEG)
-    assert json.loads(proc.stdout.strip().splitlines()[-1])["step"] == 70
-    assert "resumed at step 60" in proc.stderr
-    assert len(_scalars(run, "train/loss")) == 70
+    proc = run_cli("train", f"data={data}", f"out={run}", "train.max_steps=110", *SEG)
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["step"] == 110
+    assert "resumed at step 100" in proc.stderr
+    assert len(_scalars(run, "train/loss")) == 110  # every step logged once, none lost or repeated
 
 
 @pytest.mark.slow
