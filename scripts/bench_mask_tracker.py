@@ -44,7 +44,7 @@ from rgbtrack.data.layouts import BOP_PATHS, GEN_PATHS, GEN_SPLIT, TrackOutput
 from rgbtrack.data.objects import load_object
 from rgbtrack.errors import main_guard
 from rgbtrack.eval.heldout import make_sequence_sets
-from rgbtrack.eval.metrics import mask_iou
+from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.infer.mask_tracker import ColorMaskTracker, make_mask_tracker
 from rgbtrack.infer.pipeline import build_estimator, build_tracker

@@ -29,8 +29,8 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import GEN_PATHS, GEN_SPLIT, TrackOutput
 from rgbtrack.errors import RgbtrackError, main_guard
 from rgbtrack.eval.heldout import EVAL_SETS, make_sequence_sets, three_column_table
-from rgbtrack.eval.metrics import mask_iou
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
+from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
 from rgbtrack.infer.sources import open_input
 

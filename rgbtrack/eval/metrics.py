@@ -129,7 +129,3 @@ def bop19_ar(vsd_errors, mssd_errors, mspd_errors, diameter, image_width) -> dic
     return {"ar": out["ar"], "ar_vsd": out["ar_vsd"], "ar_mssd": out["ar_mssd"], "ar_mspd": out["ar_mspd"]}
 
 
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two (H, W) bool masks; 1.0 when both are empty."""
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 1.0

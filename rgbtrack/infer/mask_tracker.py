@@ -35,7 +35,7 @@ import numpy as np
 from PIL import Image
 
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.geometry.masks import mask_box
+from rgbtrack.geometry.masks import mask_box, mask_iou
 
 # 8-bit conversions from RGB and the number of values of each channel after it (OpenCV's 8-bit hue is 0..179).
 _COLOR_SPACES = {
@@ -85,12 +85,6 @@ def _centroid(mask: np.ndarray) -> np.ndarray:
     """(x, y) mean pixel of a non-empty (H, W) bool or 0/1 uint8 mask."""
     m = cv2.moments(mask.view(np.uint8), binaryImage=True)
     return np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two (H, W) bool masks (0 when both are empty)."""
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 0.0
 
 
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
@@ -540,7 +534,7 @@ class LearnedMaskTracker(MaskTracker):
             mask, conf = self._mask(self.segmenter.track(rgb, self._last, self.channel))
             if mask.any() and (conf < self.sure or self._frame % self.redetect_every == 0):
                 found, found_conf = self.detect(rgb)
-                if found.any() and found_conf > conf and _iou(found, mask) < 0.5:
+                if found.any() and found_conf > conf and mask_iou(found, mask) < 0.5:
                     mask, conf, detected = found, found_conf, True
         if not mask.any():
             mask, conf = self.detect(rgb)

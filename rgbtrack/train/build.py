@@ -9,7 +9,6 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -173,23 +172,16 @@ def segmenter_task(cfg: DictConfig, objects) -> tuple[SegmenterTask, dict]:
     missing = [i for i in ids if i not in objects]
     if missing:
         raise ConfigError(f"obj_ids: {missing} are not objects of the data (it has {sorted(objects)})")
-    hw = build(_InputHW, {"input_hw": m.input_hw}, where="model").input_hw
-    inputs = {"input_hw": list(hw), "crop_scale": value(m, "crop_scale", float), "obj_ids": ids,
+    hw = [int(x) for x in plain(m.input_hw)]
+    if len(hw) != 2 or min(hw) < 32 or hw[0] % 32 or hw[1] % 32:
+        raise ConfigError(f"model.input_hw: (h, w), multiples of 32, got {plain(m.input_hw)}")
+    inputs = {"input_hw": hw, "crop_scale": value(m, "crop_scale", float), "obj_ids": ids,
               "names": [objects[i].name for i in ids],
               "diameters": [float(objects[i].diameter) for i in ids], "threshold": value(m, "threshold", float)}
     task = SegmenterTask(inputs, build(PriorSpec, m.prior, where="model.prior"),
                          build(OccluderSpec, m.occluders, where="model.occluders"), value(m, "w_iou", float),
                          plain(m.augment_overrides))
     return task, {"n_objects": len(ids), "widths": [int(w) for w in m.widths]}
-
-
-@dataclass(frozen=True)
-class _InputHW:
-    input_hw: tuple[int, int]
-
-    def __post_init__(self):
-        if min(self.input_hw) < 32 or self.input_hw[0] % 32 or self.input_hw[1] % 32:
-            raise ValueError(f"input_hw must be multiples of 32, got {list(self.input_hw)}")
 
 
 def run_segmenter(cfg: DictConfig, hw: Hardware, loop: LoopSettings, augment: AugmentSpec, data: Path, ds,

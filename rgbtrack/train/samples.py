@@ -336,7 +336,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
                       for _ in range(spec.per_instance)]
             bar.update(1)
         arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}
-        write_bytes_atomic(out / f"chunk_{c:05d}.npz", _npz_bytes(arrays))
+        write_bytes_atomic(out / f"chunk_{c:05d}.npz", npz_bytes(arrays))
     bar.close()
     write_json_atomic(meta_path, {"version": CACHE_VERSION, "spec": asdict(spec), "chunks": len(chunks),
                                   "items": len(instances) * spec.per_instance, "data": str(data_dir),
@@ -344,7 +344,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
     return out
 
 
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     import io
 
     buf = io.BytesIO()

@@ -15,7 +15,6 @@ build resumes). Each step then draws frames from it and makes what the segmenter
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import time
 from dataclasses import asdict, dataclass, replace
@@ -29,7 +28,7 @@ from tqdm import tqdm
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
-from rgbtrack.geometry.masks import mask_box
+from rgbtrack.geometry.masks import mask_box, mask_iou
 from rgbtrack.models.segmenter import (
     MIN_WINDOW_PX,
     PRIOR_NONE,
@@ -40,7 +39,7 @@ from rgbtrack.models.segmenter import (
     window_affine,
 )
 from rgbtrack.train.augment import AugmentSpec, augment_rgb, background_banks
-from rgbtrack.train.samples import CACHE_DIR, TrainDataError
+from rgbtrack.train.samples import CACHE_DIR, TrainDataError, npz_bytes
 
 SEG_CACHE_VERSION = 3  # 2: the frames at twice input_hw too (tracking windows are cut from them); 3: amodal masks
 HI = 2  # the high-resolution copy's scale over input_hw
@@ -107,9 +106,7 @@ def build_seg_cache(data_dir: Path, spec: SegCacheSpec, progress: bool = True) -
                 parts["mask" + suffix].append(m)
             parts["amodal_hi"].append(resize_frame(f.rgb, frame_masks(f, spec.obj_ids, visible=False), hi)[1])
             bar.update(1)
-        buf = io.BytesIO()
-        np.savez(buf, **{k: np.stack(v) for k, v in parts.items()})
-        write_bytes_atomic(out / f"chunk_{c:05d}.npz", buf.getvalue())
+        write_bytes_atomic(out / f"chunk_{c:05d}.npz", npz_bytes({k: np.stack(v) for k, v in parts.items()}))
     bar.close()
     write_json_atomic(out / "meta.json", {"version": SEG_CACHE_VERSION, "spec": asdict(spec), "chunks": len(chunks),
                                           "frames": len(frames), "data": str(data_dir),
@@ -265,10 +262,6 @@ def soft_iou(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return loss[has].mean() if has.any() else logits.sum() * 0.0
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.logical_and(a, b).sum() / max(1, np.logical_or(a, b).sum()))
-
-
 class SegmenterTask:
     """The segmenter's batches, loss (BCE + soft IoU on the output's resolution) and validation (IoU of the
     thresholded masks on held-out frames, in detection and in tracking, where a perturbed prior is given).
@@ -364,9 +357,9 @@ class SegmenterTask:
             found = seg.probabilities(rgb) >= th
             for c in range(len(masks)):
                 if masks[c].sum() >= 16:
-                    det.append(_iou(found[c], masks[c]))
+                    det.append(mask_iou(found[c], masks[c]))
                     if (priors[c] > 0.5).any():
-                        trk.append(_iou(seg.track(rgb, priors[c] > 0.5, c) >= th, masks[c]))
+                        trk.append(mask_iou(seg.track(rgb, priors[c] > 0.5, c) >= th, masks[c]))
                 elif not masks[c].any():
                     absent += 1
                     false_pos += found[c].sum() >= 16

@@ -10,7 +10,7 @@ import pytest
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.eval.metrics import mask_iou
+from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.infer.mask_tracker import LearnedMaskTracker, MaskTrackerError, make_mask_tracker
 from rgbtrack.infer.pipeline import run
 from rgbtrack.models.bundle import load_bundle, save_bundle

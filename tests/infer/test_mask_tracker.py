@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
-from rgbtrack.eval.metrics import mask_iou
+from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.infer.mask_tracker import (
     ColorMaskTracker,
     MaskTrackerError,
