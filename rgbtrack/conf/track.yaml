@@ -76,6 +76,22 @@ scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on t
   mode: none        # none | depth (the paper: needs depth/) | distance (RGB only: give distance=) | size (diameter=)
   distance: null    # metres from the camera to the object centre in the first frame
   diameter: null    # the object's true diameter, metres
+contour:            # rgbtrack.infer.contour.ContourRefiner: the contour step, no training (refine.contour)
+  use: false        # after the refiner: on the registered pose, every tracked frame and the recovered pose
+  views: 3          # its viewpoint model: icosphere subdivisions (3: 642 views, built in ~2 s per object)
+  points: 200       # contour points per view
+  scales: [4, 4, 2, 2, 1, 1, 1, 1]  # one Gauss-Newton iteration per entry: its line step, px
+  half_length: 8    # samples on each side of the contour along a line
+  alpha: 0.36       # the smoothed step's amplitude (SRT3D's)
+  lambda_rot: 3.0e4     # Tikhonov weights, per rad^2 ...
+  lambda_trans: 1.0e6   # ... and per m^2
+  min_sigma: 0.5    # px, floor of a line's standard deviation
+  bins: 16          # colour histograms: bins per channel
+  band: 12          # px of background around the silhouette they read
+  margin: 6         # px on either side of the pose's contour they do not read
+  rate: 0.2         # a frame's histograms against the sequence's
+  hist_every: 2     # without a confident 2D mask, re-read them at the current pose every N iterations
+  backtrack: 3      # halvings of a step that raises the energy before it is dropped
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
   kind: auto        # auto: learned where the bundle holds a segmenter, else color | learned | color | sam2 | xmem
   learned:          # the learned tracker (LearnedMaskTracker)

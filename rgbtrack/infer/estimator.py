@@ -19,6 +19,7 @@ from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
 from rgbtrack.geometry.masks import box_centre, mask_box
+from rgbtrack.infer.contour import ContourModel, build_contour_model
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.segmenter import Segmenter
@@ -117,6 +118,7 @@ class PoseEstimator:
         self.objects = list(objects)
         self.silhouette_size = silhouette_size
         self.provenance = provenance or {}
+        self._contour_models: dict[tuple[int, int, int], ContourModel] = {}
 
     @classmethod
     def from_bundle(cls, bundle: str | Path, objects: list[ObjectModel], renderer="mujoco",
@@ -183,6 +185,14 @@ class PoseEstimator:
     def score(self, obs: Observation, obj: int, T: np.ndarray) -> np.ndarray:
         """Scores (N,) of hypotheses T (N, 4, 4), compared as one group; higher is better."""
         return self.scorer.score(self.target(obs, obj, T))
+
+    def contour_model(self, obj: int, views: int, points: int) -> ContourModel:
+        """Object ``obj``'s viewpoint model for the contour step (``build_contour_model``), built on first use."""
+        key = (obj, int(views), int(points))
+        if key not in self._contour_models:
+            self._contour_models[key] = build_contour_model(self.renderer, obj, self.objects[obj].radius, views,
+                                                            points)
+        return self._contour_models[key]
 
     def silhouettes(self, obs: Observation, obj: int, T: np.ndarray) -> Silhouettes:
         """Render object ``obj`` at poses T (N, 4, 4) into windows around them (cheaper than full frames)."""

@@ -20,6 +20,7 @@ from rgbtrack.data.io import write_image_atomic
 from rgbtrack.data.layouts import BopResult, ScaleRecord, TrackOutput
 from rgbtrack.data.objects import load_object
 from rgbtrack.errors import ConfigError, RgbtrackError
+from rgbtrack.infer.contour import ContourRefiner, ContourSettings
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import make_mask_tracker
@@ -85,9 +86,14 @@ def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mo
         o = estimator.objects[obj]
         mask_tracker = make_mask_tracker(device=str(cfg.device), segmenter=estimator.segmenter, object_name=o.name,
                                          diameter=o.diameter, bundle=str(cfg.bundle), **plain(cfg.mask_tracker))
+    contour, contour_model = None, None
+    c = ContourSettings.from_config(cfg.contour)
+    if c.use:
+        contour, contour_model = ContourRefiner(c), estimator.contour_model(obj, c.views, c.points)
     return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
                    mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
-                   thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings)
+                   thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings,
+                   contour=contour, contour_model=contour_model)
 
 
 def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:

@@ -24,6 +24,7 @@ from rgbtrack.data.objects import ObjectModel
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle
+from rgbtrack.infer.contour import ColorHistograms, ContourModel, ContourRefiner
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import MaskTracker
@@ -143,12 +144,18 @@ class Tracker:
         registrar: first-frame registration (its settings choose the search).
         mask_tracker: the 2D tracker (needed when settings.recovery).
         kalman: the filter; thresholds: the loss tests.
+        contour, contour_model: the contour step (``rgbtrack.infer.contour``) and the object's viewpoint
+            model, run after the refiner on the registered, tracked and recovered poses; None: off.
     """
 
     def __init__(self, estimator: PoseEstimator, obj: int, K: np.ndarray, image_size: tuple[int, int],
                  registrar: Registrar | None = None, mask_tracker: MaskTracker | None = None,
                  kalman: PoseKalman | None = None, thresholds: LossThresholds | None = None,
-                 settings: TrackSettings | None = None):
+                 settings: TrackSettings | None = None, contour: ContourRefiner | None = None,
+                 contour_model: ContourModel | None = None):
+        if (contour is None) != (contour_model is None):
+            raise ValueError("the contour step needs its refiner and the object's contour model")
+        self.contour, self.contour_model = contour, contour_model
         self.est = estimator
         self.obj = obj
         self.model: ObjectModel = estimator.objects[obj]
@@ -171,6 +178,7 @@ class Tracker:
         self.last_mask: np.ndarray | None = None  # the 2D tracker's mask of the last frame
         self._coasting = 0  # frames in a row reported from the filter alone
         self._area_ref: tuple[float, int] | None = None  # (log(mask area / rendered area), frame) last trusted
+        self._histograms: ColorHistograms | None = None  # the contour step's colours of this sequence
         self.frame = 0
 
     @property
@@ -195,7 +203,9 @@ class Tracker:
         obs = self._obs(rgb, np.asarray(mask, bool), depth)
         reg = self.registrar(obs, self.obj)
         t = timer("register", t0)
-        self.T = reg.T_cam_obj
+        self._histograms = None
+        self.T = self.contour_step(obs, reg.T_cam_obj, obs.mask)
+        t = timer("contour", t) if self.contour is not None else t
         self.kf.reset(self.T)
         self.sm.reset()
         self._area_ref = None
@@ -263,6 +273,22 @@ class Tracker:
         if self.sm.state == TrackState.TRACKING:
             start = T_pred if self.settings.start == "prediction" else self.T
         return start, T_pred, pred_centre, ms
+
+    def contour_step(self, obs: Observation, T: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+        """Pose T (4, 4) after the contour step (T itself when it is off). Its colour histograms read ``mask``
+        (the 2D tracker's, when confident) or else T's silhouette, and are kept for the next frame."""
+        if self.contour is None:
+            return T
+        res = self.contour.refine(obs.rgb, obs.K, self.contour_model, T, self._histograms, mask)
+        self._histograms = res.histograms
+        return res.T_cam_obj
+
+    def _sure_mask(self) -> np.ndarray | None:
+        """The 2D tracker's mask of this frame where it is confident enough to read colours from, else None."""
+        if self.last_mask is None or not self.last_mask.any():
+            return None
+        conf = self._confidence()
+        return self.last_mask if conf is None or conf >= self.th.min_confidence else None
 
     def _refine_obs(self, obs: Observation) -> Observation:
         """The observation the refiner sees: "last_depth" puts the last pose's rendered depth in it."""
@@ -380,6 +406,7 @@ class Tracker:
                 timer("networks", t)
         elif state == TrackState.RECOVERING:
             T_rec, score = self.recover(obs, T_pred, ms)
+            T_rec = self.contour_step(obs, T_rec, self._sure_mask())
             check = self._check(obs, T_rec, ms, None)
             judged = T_rec
             state = self.sm.after_recovery(check)
@@ -474,5 +501,9 @@ def track_all(trackers: list[Tracker], rgb: np.ndarray, depth: np.ndarray | None
         if start is not None:
             T_ref = next(refined)[0]
             timer.times["networks"] = timer.times.get("networks", 0.0) + dt
+            if tr.contour is not None:
+                t = time.perf_counter()
+                T_ref = tr.contour_step(obs, T_ref, tr._sure_mask())
+                timer("contour", t)
         results.append(tr._finish(obs, T_ref, T_pred, pred_centre, ms, timer))
     return results

@@ -1,0 +1,353 @@
+"""The contour step (``refine.contour``): region-based pose alignment that needs no training.
+
+As SRT3D (Stoiber et al. 2022) does it, in numpy and OpenCV:
+
+- A **sparse viewpoint model** per object (``ContourModel``): for each of a few hundred view directions, the
+  silhouette's contour sampled at P points, each stored as an object-frame point and an object-frame normal
+  (the image normal, pointing out of the silhouette, lifted into 3D). Built once from renders.
+- **Colour histograms** of this sequence (``ColorHistograms``): foreground inside the projected silhouette
+  (or a given mask), background in a band around it; blended frame after frame.
+- **Correspondence lines**: along each projected contour point's normal, the colours' foreground
+  posteriors give, by a smoothed step model, a distribution of where the silhouette's edge really is. Its
+  mean and variance are a 1D measurement per line.
+- **Gauss-Newton** on the SE(3) increment (rotation about the object centre, translation, in camera axes)
+  from those measurements, with Tikhonov regularisation, coarse to fine in the lines' pixel scale.
+
+The contour's size in the image pins the distance, which RGB render-and-compare gets least right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rgbtrack.config import Configurable
+from rgbtrack.geometry.rotations import icosphere_views, view_rotation
+from rgbtrack.geometry.se3 import make_T
+
+
+@dataclass(frozen=True)
+class ContourModel:
+    """Contour points of one object seen from V directions.
+
+    dirs: (V, 3) unit object-frame directions from the object's centre to the camera; points: (V, P, 3)
+    object-frame contour points, metres; normals: (V, P, 3) unit object-frame vectors, outward in the image;
+    loop: (V, P) int, which closed contour of the view each point lies on (points of a loop are in order).
+    """
+
+    dirs: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    loop: np.ndarray
+
+    def view(self, T_cam_obj: np.ndarray) -> int:
+        """The stored view nearest the one of pose T_cam_obj (4, 4)."""
+        R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
+        d = -R.T @ t
+        return int(np.argmax(self.dirs @ (d / np.linalg.norm(d))))
+
+
+def _outward_normals(pts: np.ndarray, mask: np.ndarray, k: int = 3) -> np.ndarray:
+    """(M, 2) unit image normals of a closed contour's pixels pts (M, 2) (x, y), pointing out of ``mask``."""
+    tangent = np.roll(pts, -k, 0) - np.roll(pts, k, 0)
+    n = np.stack([tangent[:, 1], -tangent[:, 0]], 1).astype(np.float64)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    h, w = mask.shape
+    probe = np.round(pts + 2.0 * n).astype(int)
+    inside = mask[np.clip(probe[:, 1], 0, h - 1), np.clip(probe[:, 0], 0, w - 1)]
+    n[inside] *= -1.0
+    return n
+
+
+def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int, n_points: int,
+                        size: int = 256) -> ContourModel:
+    """Render object ``mesh_id`` (of ``renderer``'s meshes; ``radius`` in metres) from the icosphere's
+    10 * 4**subdivisions + 2 directions (642 for 3) and sample ``n_points`` along each silhouette's contour."""
+    dirs = icosphere_views(subdivisions)
+    f = 2.0 * size
+    K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
+    z0 = 2.0 * radius * f / (0.8 * size)  # the object fills about 80 % of the view
+    V = len(dirs)
+    points, normals = np.zeros((V, n_points, 3)), np.zeros((V, n_points, 3))
+    loop = np.zeros((V, n_points), int)
+    for v, d in enumerate(dirs):
+        R = view_rotation(d)
+        T = make_T(R, np.array([0.0, 0.0, z0]))
+        depth = renderer.render_poses(mesh_id, T[None], K, size, size).depth[0]
+        mask = depth > 0
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        contours = [c[:, 0, :] for c in contours if len(c) >= 8]
+        if not contours:
+            raise ValueError(f"mesh {mesh_id}: no silhouette from view {v}")
+        lengths = np.array([len(c) for c in contours], float)
+        counts = np.maximum(1, np.round(n_points * lengths / lengths.sum()).astype(int))
+        counts[np.argmax(counts)] += n_points - counts.sum()  # exactly n_points in all
+        rows = []
+        for i, (c, m) in enumerate(zip(contours, counts, strict=True)):
+            n2 = _outward_normals(c, mask)
+            pick = np.linspace(0, len(c), m, endpoint=False).astype(int)
+            rows.append((c[pick], n2[pick], np.full(m, i)))
+        px, n2, ids = (np.concatenate(x) for x in zip(*rows, strict=True))
+        z = depth[px[:, 1], px[:, 0]]
+        edge = px + 0.5 * n2  # a contour pixel is inside the silhouette: its edge is half a pixel out
+        p_cam = np.stack([(edge[:, 0] - K[0, 2]) * z / f, (edge[:, 1] - K[1, 2]) * z / f, z], 1)
+        points[v] = (p_cam - T[:3, 3]) @ R  # R^T (p - t), row-wise
+        normals[v] = np.concatenate([n2, np.zeros((len(n2), 1))], 1) @ R
+        loop[v] = ids
+    return ContourModel(dirs=dirs, points=points, normals=normals, loop=loop)
+
+
+class ColorHistograms:
+    """Foreground and background colour histograms of one sequence, ``bins`` per RGB channel.
+
+    ``posterior`` is the foreground probability of each colour; ``update`` blends new pixels in with ``rate``
+    (1 = replace, as on the first frame)."""
+
+    def __init__(self, bins: int = 16):
+        self.bins = int(bins)
+        self.fg = np.full(self.bins**3, 1.0 / self.bins**3)
+        self.bg = self.fg.copy()
+        self.empty = True
+
+    def index(self, rgb: np.ndarray) -> np.ndarray:
+        """(..., 3) uint8 -> (...) bin indices."""
+        q = (rgb.astype(np.int32) * self.bins) >> 8
+        return (q[..., 0] * self.bins + q[..., 1]) * self.bins + q[..., 2]
+
+    def posterior(self, rgb: np.ndarray) -> np.ndarray:
+        """(..., 3) uint8 -> (...) float P(foreground | colour), equal priors."""
+        i = self.index(rgb)
+        f, b = self.fg[i], self.bg[i]
+        return (f + 1e-6) / (f + b + 2e-6)
+
+    def update(self, fg_pixels: np.ndarray, bg_pixels: np.ndarray, rate: float) -> None:
+        """Blend in the histograms of fg_pixels and bg_pixels (M, 3) uint8."""
+        if len(fg_pixels) < 10 or len(bg_pixels) < 10:
+            return
+        rate = 1.0 if self.empty else float(rate)
+        for name, px in (("fg", fg_pixels), ("bg", bg_pixels)):
+            h = np.bincount(self.index(px), minlength=self.bins**3).astype(np.float64)
+            setattr(self, name, (1 - rate) * getattr(self, name) + rate * h / h.sum())
+        self.empty = False
+
+    def copy(self) -> ColorHistograms:
+        out = ColorHistograms(self.bins)
+        out.fg, out.bg, out.empty = self.fg.copy(), self.bg.copy(), self.empty
+        return out
+
+
+@dataclass
+class ContourResult:
+    """T_cam_obj (4, 4) after the step; energy: mean negative log-likelihood per line sample at the final
+    contour (lower: the silhouette's edge sits where the colours change); hessian (6, 6) of the last
+    iteration (rotation, translation; the measurements' information); lines: lines used in the last one;
+    histograms: the sequence's histograms with this frame's colours blended in."""
+
+    T_cam_obj: np.ndarray
+    energy: float
+    hessian: np.ndarray
+    lines: int
+    histograms: ColorHistograms
+
+
+def _project(model: ContourModel, T: np.ndarray, K: np.ndarray):
+    """Contour of the view nearest T: camera points (P, 3), pixels (P, 2), unit image normals (P, 2), loops."""
+    v = model.view(T)
+    R, t = T[:3, :3], T[:3, 3]
+    p = model.points[v] @ R.T + t
+    d = model.normals[v] @ R.T
+    Z = p[:, 2:3]
+    uv = p[:, :2] / Z * np.diag(K)[:2] + K[:2, 2]
+    # the image direction of d at p (the projection's derivative)
+    n = np.diag(K)[:2] * (d[:, :2] * Z - p[:, :2] * d[:, 2:3]) / Z**2
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    return p, uv, n, model.loop[v]
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def histogram_regions(sil: np.ndarray, band: int, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """A silhouette or mask (h, w) uint8 0/1 -> the regions colour histograms read, (h, w) bool each: inside it
+    and ``margin`` px from its edge (all of it when that leaves too little), and a band of ``band`` px
+    beyond ``margin`` px outside it, so that a pose a few pixels off does not mix the two."""
+    inside = cv2.erode(sil, _disk(margin)) > 0 if margin else sil > 0
+    if inside.sum() < 20:
+        inside = sil > 0
+    near = cv2.dilate(sil, _disk(margin)) if margin else sil
+    return inside, (cv2.dilate(sil, _disk(margin + band)) > 0) & (near == 0)
+
+
+@dataclass(frozen=True)
+class ContourSettings(Configurable):
+    """The contour step's settings (``contour`` in conf/track.yaml, where the defaults and their meaning are).
+
+    use: run it in the tracker; views, points: the viewpoint model's icosphere subdivisions and contour points
+    a view; scales: one Gauss-Newton iteration per entry, its line step in pixels (coarse to fine);
+    half_length: samples on each side of the contour along a line; alpha: the smoothed step's amplitude
+    (SRT3D's 0.36: a sample's side is never certain); lambda_rot, lambda_trans: Tikhonov weights on the
+    rotation (per rad^2) and translation (per m^2) increments, in the measurements' information units
+    (1 / px^2); min_sigma: floor of a line's standard deviation, px; bins: the colour histograms' bins per
+    channel; band: their background band, px; margin: px on either side of the pose's contour they do not
+    read; rate: a frame's histograms against the sequence's; hist_every: without a mask they are re-read at
+    the current pose every this many iterations (the start pose's contour is the least sure); backtrack:
+    halvings of a step that raises the energy before the step is dropped.
+    """
+
+    CONF: ClassVar[tuple[str, str]] = ("track.yaml", "contour")
+
+    use: bool
+    views: int
+    points: int
+    scales: tuple[float, ...]
+    half_length: int
+    alpha: float
+    lambda_rot: float
+    lambda_trans: float
+    min_sigma: float
+    bins: int
+    band: int
+    margin: int
+    rate: float
+    hist_every: int
+    backtrack: int
+
+    def __post_init__(self):
+        if not self.scales or min(self.scales) <= 0:
+            raise ValueError(f"scales must be positive pixel steps, got {list(self.scales)}")
+        if not 0.0 < self.alpha < 0.5:
+            raise ValueError(f"alpha must be in (0, 0.5), got {self.alpha}")
+        for key in ("half_length", "bins", "points", "hist_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+
+
+class ContourRefiner:
+    """The contour step: ``refine`` runs one Gauss-Newton iteration per entry of ``settings.scales``."""
+
+    def __init__(self, settings: ContourSettings | None = None):
+        self.settings = settings or ContourSettings.from_config()
+
+    def regions(self, hw: tuple[int, int], model: ContourModel, T: np.ndarray, K: np.ndarray,
+                mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, tuple[slice, slice]]:
+        """The foreground and background regions (h, w) bool of pose T's projected silhouette, or of ``mask``
+        (H, W) bool when given, within the window ``(rows, cols)`` of an (H, W) image that holds them."""
+        H, W = hw
+        pad = self.settings.margin + self.settings.band + 2
+        if mask is not None:
+            ys, xs = np.nonzero(mask)
+            x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+        else:
+            _, uv, _, loops = _project(model, T, K)
+            x0, y0 = np.floor(uv.min(0)).astype(int)
+            x1, y1 = np.ceil(uv.max(0)).astype(int) + 1
+        win = (slice(max(0, y0 - pad), min(H, y1 + pad)), slice(max(0, x0 - pad), min(W, x1 + pad)))
+        if mask is not None:
+            sil = mask[win].astype(np.uint8)
+        else:
+            sil = np.zeros((win[0].stop - win[0].start, win[1].stop - win[1].start), np.uint8)
+            off = np.array([win[1].start, win[0].start])
+            for i in np.unique(loops):
+                cv2.fillPoly(sil, [np.round(uv[loops == i] - off).astype(np.int32)], 1)
+        inside, around = histogram_regions(sil, self.settings.band, 1 if mask is not None else self.settings.margin)
+        return inside, around, win
+
+    def update_histograms(self, hist: ColorHistograms, rgb: np.ndarray, K: np.ndarray, model: ContourModel,
+                          T: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Blend rgb (H, W, 3)'s colours into ``hist``: the foreground inside ``mask`` (H, W) bool when given
+        (a 2D tracker's), else inside pose T's projected silhouette; the background around it."""
+        if mask is not None and not mask.any():
+            return
+        inside, around, win = self.regions(rgb.shape[:2], model, T, K, mask)
+        crop = rgb[win]
+        hist.update(crop[inside], crop[around], self.settings.rate)
+
+    def lines(self, rgb: np.ndarray, uv: np.ndarray, n: np.ndarray, scale: float, hist: ColorHistograms):
+        """Each line's edge offset along its normal -> (mean (L,) px, variance (L,) px^2, valid (L,) bool,
+        negative log-likelihood (L,) of the colours given the edge at the current contour, per sample)."""
+        H, W = rgb.shape[:2]
+        k = self.settings.half_length
+        s = (np.arange(-k, k) + 0.5) * scale  # sample centres; the edge sits between two of them
+        xy = uv[:, None, :] + s[None, :, None] * n[:, None, :]
+        ij = np.round(xy).astype(int)
+        valid = ((ij[..., 0] >= 0) & (ij[..., 0] < W) & (ij[..., 1] >= 0) & (ij[..., 1] < H)).all(1)
+        ij = ij[valid]
+        pf = hist.posterior(rgb[ij[..., 1], ij[..., 0]])  # (L, 2k)
+        a = self.settings.alpha
+        log_in = np.log((0.5 + a) * pf + (0.5 - a) * (1 - pf))
+        log_out = np.log((0.5 - a) * pf + (0.5 + a) * (1 - pf))
+        # the edge before sample j (j = 0..2k): the samples before it are the object's, the others not
+        c_in = np.concatenate([np.zeros((len(pf), 1)), np.cumsum(log_in, 1)], 1)
+        c_out = np.concatenate([np.zeros((len(pf), 1)), np.cumsum(log_out, 1)], 1)
+        ll = c_in + (c_out[:, -1:] - c_out)
+        p = np.exp(ll - ll.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        edges = (np.arange(2 * k + 1) - k) * scale
+        mean = p @ edges
+        var = np.maximum(p @ edges**2 - mean**2 + scale**2 / 12.0, self.settings.min_sigma**2)
+        return mean, var, valid, -ll[:, k] / (2 * k)
+
+    def energy(self, rgb: np.ndarray, K: np.ndarray, model: ContourModel, T: np.ndarray, scale: float,
+               hist: ColorHistograms) -> float:
+        """Mean negative log-likelihood per line sample of the colours, given the edge at pose T's contour."""
+        _, uv, n, _ = _project(model, T, K)
+        _, _, valid, nll = self.lines(rgb, uv, n, scale, hist)
+        return float(nll.mean()) if valid.any() else float("inf")
+
+    def step(self, rgb: np.ndarray, K: np.ndarray, model: ContourModel, T: np.ndarray, scale: float,
+             hist: ColorHistograms) -> tuple[np.ndarray, np.ndarray, int]:
+        """One regularised Gauss-Newton iteration from pose T (4, 4) -> (pose, Hessian (6, 6), lines used)."""
+        p, uv, n, _ = _project(model, T, K)
+        mean, var, valid, _ = self.lines(rgb, uv, n, scale, hist)
+        lines = int(valid.sum())
+        if lines < 6:
+            return T, np.zeros((6, 6)), lines
+        p, n = p[valid], n[valid]
+        f = np.diag(K)[:2]
+        X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
+        du = np.zeros((lines, 2, 3))  # d uv / d p
+        du[:, 0, 0], du[:, 0, 2] = f[0] / Z, -f[0] * X / Z**2
+        du[:, 1, 1], du[:, 1, 2] = f[1] / Z, -f[1] * Y / Z**2
+        g = np.einsum("li,lij->lj", n, du)  # n^T du/dp: (L, 3)
+        q = p - T[:3, 3]  # rotation about the object's centre: dp = w x q, and g . (w x q) = w . (q x g)
+        J = np.concatenate([np.cross(q, g), g], 1)  # (L, 6)
+        w = 1.0 / var
+        H = (J * w[:, None]).T @ J
+        reg = np.diag([self.settings.lambda_rot] * 3 + [self.settings.lambda_trans] * 3)
+        xi = np.linalg.solve(H + reg, (J * (w * mean)[:, None]).sum(0))
+        # kept only where it lowers the energy (halved up to `backtrack` times): lines that are wrong
+        # together (a look-alike background) cannot run away with the pose
+        e0 = self.energy(rgb, K, model, T, scale, hist)
+        for _ in range(self.settings.backtrack + 1):
+            T_new = T.copy()
+            T_new[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix() @ T[:3, :3]
+            T_new[:3, 3] += xi[3:]
+            if self.energy(rgb, K, model, T_new, scale, hist) <= e0:
+                return T_new, H, lines
+            xi = xi / 2
+        return T, H, lines
+
+    def refine(self, rgb: np.ndarray, K: np.ndarray, model: ContourModel, T_cam_obj: np.ndarray,
+               hist: ColorHistograms | None = None, mask: np.ndarray | None = None) -> ContourResult:
+        """Align pose T_cam_obj (4, 4) with the colour edges of rgb (H, W, 3) uint8 under K (3, 3).
+
+        hist: the sequence's histograms so far (None: this frame's alone); this frame's colours are blended
+        into a copy (``ContourResult.histograms``), from ``mask`` (H, W) bool when given, else from the pose's
+        silhouette, re-read every ``hist_every`` iterations.
+        """
+        T = np.array(T_cam_obj, np.float64)
+        seq = hist.copy() if hist is not None else ColorHistograms(self.settings.bins)
+        frame = seq
+        H, lines = np.zeros((6, 6)), 0
+        for it, scale in enumerate(self.settings.scales):
+            if it == 0 or (mask is None and it % self.settings.hist_every == 0):
+                frame = seq.copy()
+                self.update_histograms(frame, rgb, K, model, T, mask)
+            T, H, lines = self.step(rgb, K, model, T, scale, frame)
+        return ContourResult(T_cam_obj=T, energy=self.energy(rgb, K, model, T, self.settings.scales[-1], frame),
+                             hessian=H, lines=lines, histograms=frame)
