@@ -9,7 +9,10 @@ Refiner: mean ADD-S (and rotation / translation errors) of perturbed ground-trut
 iterations; the start poses are drawn as the bundle's training drew them (the uniform recipe: its full range;
 fixed seed), or with start=gaussian (MegaPose's) or start=uniform from conf/model/refiner.yaml's ranges of that
 distribution, so that bundles trained otherwise compare on the same start.
-The trained refiner's results are also given in quartiles of the true distance.
+The trained refiner's results are also given in quartiles of the true distance. contour=1 adds the contour
+step (rgbtrack.infer.contour, conf/track.yaml's settings) alone from the same starts, its colours read from the
+start's silhouette or from the visible mask, and after the trained refiner's last iteration (one row each: its
+"iteration 1" is the whole step).
 Scorer groups: how often the top of a group of hypotheses drawn as in training is the positive.
 Scorer on the grid: for each held-out instance, the 252 grid rotations at a translation guess (the visible mask's box
 centre back-projected at the depth registration estimates with that scorer, or with grid_depth=true at the true
@@ -19,7 +22,7 @@ depth) are refined, then scored; the top pick is right when within 15 deg of gro
     python scripts/train_results.py bundle=runs/box.pt data=data/box [n_refine=100] [n_score=40]
         [iterations=3] [register_iterations=2] [grid_depth=registered|true] [n_heldout=200] [heldout=DIR]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [start=bundle|gaussian|uniform]
-        [out=FILE.json]
+        [contour=0|1] [out=FILE.json]
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
+from rgbtrack.infer.contour import ContourRefiner, ContourSettings, build_contour_model
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.register import Registrar
 from rgbtrack.models.bundle import build_net, load_bundle
@@ -63,7 +67,7 @@ from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, po
 def _args(argv: list[str]) -> dict:
     args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
             "grid_depth": "registered", "out": "", "start": "bundle",
-            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": ""}
+            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0"}
     for a in argv:
         k, _, v = a.partition("=")
         args[k] = v
@@ -122,6 +126,21 @@ def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: l
     return out | {"grid_depth": grid_depth, "seconds_per_case": round(sec, 2)}
 
 
+def contour_poses(frames: list[ValFrame], starts: np.ndarray, renderer, colours: str) -> np.ndarray:
+    """Poses (N, 4, 4) after the contour step (conf/track.yaml's ``contour``) from starts (N, 4, 4); its colour
+    histograms read each start's own silhouette (colours "pose") or the frame's visible mask ("mask": what a
+    perfect 2D tracker would give)."""
+    settings = ContourSettings.from_config()
+    step = ContourRefiner(settings)
+    models = {}
+    out = np.zeros_like(starts)
+    for j, (f, T) in enumerate(zip(frames, starts, strict=True)):
+        if f.mesh_id not in models:
+            models[f.mesh_id] = build_contour_model(renderer, f.mesh_id, f.radius, settings.views, settings.points)
+        out[j] = step.refine(f.rgb, f.K, models[f.mesh_id], T, mask=f.mask if colours == "mask" else None).T_cam_obj
+    return out
+
+
 def by_distance(poses: np.ndarray, errs: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
     """The trained refiner's results in bins of the true distance (quantiles): poses (k+1, N, 4, 4) from
     RefinerTask.refine_poses, errs (k+1, N, 3) their pose_error_table. The depth error is also given
@@ -160,6 +179,15 @@ def evaluate_set(data: Path, scenes: list[int] | None, nets: dict, entries: dict
     if not frames:
         raise RgbtrackError(f"{data}: no instance of the trained objects visible enough (min_visib) in its scenes")
     poses = {k: ref_task.refine_poses(m, frames, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
+    if args["contour"] == "1":  # the contour step alone from the same starts, and after the trained refiner
+        start = poses["trained"][0]
+        for colours in ("pose", "mask"):
+            t0 = time.perf_counter()
+            alone = contour_poses(frames, start, renderer, colours)
+            ms = (time.perf_counter() - t0) * 1000.0 / len(frames)
+            poses[f"contour alone ({colours} colours, {ms:.0f} ms)"] = np.stack([start, alone])
+        poses["trained + contour (pose colours)"] = np.stack(
+            [start, contour_poses(frames, poses["trained"][-1], renderer, "pose")])
     errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
     result = {"data": str(data), "scenes": len(scenes), "cases": len(frames),
               "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
@@ -250,6 +278,11 @@ def main(argv: list[str]) -> None:
         print(f"refiner ADD-S after {args['iterations']} iterations: {ref['trained']['adds_ratio']:.1%} of the start "
               f"(untrained {ref['untrained']['adds_ratio']:.1%}); scorer picks the positive of a group: "
               f"{g['trained']['top1_within_deg']:.0%} (untrained {g['untrained']['top1_within_deg']:.0%})")
+        for name, v in ref.items():
+            if "contour" in name:
+                print(f"  {name}: ADD-S {v['adds_ratio']:.1%} of the start; rotation {v['rot_deg/iter0']:.1f} -> "
+                      f"{v['rot_deg/iter1']:.1f} deg, translation {v['trans_mm/iter0']:.1f} -> "
+                      f"{v['trans_mm/iter1']:.1f} mm")
         for b in r["refiner_by_distance"]:
             print(f"  true depth {b['z_m'][0]:.2f}-{b['z_m'][1]:.2f} m ({b['cases']} cases): "
                   f"ADD-S {b['adds_mm_start']:.1f} -> {b['adds_mm_end']:.1f} mm ({b['adds_ratio']:.1%}), "

@@ -77,7 +77,7 @@ scale:              # a mesh of unknown scale (rgbtrack.infer.scale), found on t
   distance: null    # metres from the camera to the object centre in the first frame
   diameter: null    # the object's true diameter, metres
 contour:            # rgbtrack.infer.contour.ContourRefiner: the contour step, no training (refine.contour)
-  use: false        # after the refiner: on the registered pose, every tracked frame and the recovered pose
+  use: true         # after the refiner: on the registered pose, every tracked frame and the recovered pose
   views: 3          # its viewpoint model: icosphere subdivisions (3: 642 views, built in ~2 s per object)
   points: 200       # contour points per view
   scales: [4, 4, 2, 2, 1, 1, 1, 1]  # one Gauss-Newton iteration per entry: its line step, px
