@@ -168,6 +168,11 @@ def _project(model: ContourModel, T: np.ndarray, K: np.ndarray):
     return p, uv, n, model.loop[v]
 
 
+def _in_front(model: ContourModel, T: np.ndarray, min_z: float = 1e-3) -> bool:
+    """Whether every contour point of pose T's view is in front of the camera."""
+    return bool(((model.points[model.view(T)] @ T[:3, :3].T)[:, 2] + T[2, 3] > min_z).all())
+
+
 def _disk(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
@@ -234,9 +239,10 @@ class ContourRefiner:
         self.settings = settings or ContourSettings.from_config()
 
     def regions(self, hw: tuple[int, int], model: ContourModel, T: np.ndarray, K: np.ndarray,
-                mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, tuple[slice, slice]]:
+                mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, tuple[slice, slice]] | None:
         """The foreground and background regions (h, w) bool of pose T's projected silhouette, or of ``mask``
-        (H, W) bool when given, within the window ``(rows, cols)`` of an (H, W) image that holds them."""
+        (H, W) bool when given, within the window ``(rows, cols)`` of an (H, W) image that holds them; None
+        when the silhouette is off the image."""
         H, W = hw
         pad = self.settings.margin + self.settings.band + 2
         if mask is not None:
@@ -247,6 +253,8 @@ class ContourRefiner:
             x0, y0 = np.floor(uv.min(0)).astype(int)
             x1, y1 = np.ceil(uv.max(0)).astype(int) + 1
         win = (slice(max(0, y0 - pad), min(H, y1 + pad)), slice(max(0, x0 - pad), min(W, x1 + pad)))
+        if win[0].start >= win[0].stop or win[1].start >= win[1].stop:  # the silhouette is off the image
+            return None
         if mask is not None:
             sil = mask[win].astype(np.uint8)
         else:
@@ -263,7 +271,10 @@ class ContourRefiner:
         (a 2D tracker's), else inside pose T's projected silhouette; the background around it."""
         if mask is not None and not mask.any():
             return
-        inside, around, win = self.regions(rgb.shape[:2], model, T, K, mask)
+        regions = self.regions(rgb.shape[:2], model, T, K, mask)
+        if regions is None:
+            return
+        inside, around, win = regions
         crop = rgb[win]
         hist.update(crop[inside], crop[around], self.settings.rate)
 
@@ -294,7 +305,10 @@ class ContourRefiner:
 
     def energy(self, rgb: np.ndarray, K: np.ndarray, model: ContourModel, T: np.ndarray, scale: float,
                hist: ColorHistograms) -> float:
-        """Mean negative log-likelihood per line sample of the colours, given the edge at pose T's contour."""
+        """Mean negative log-likelihood per line sample of the colours, given the edge at pose T's contour
+        (inf where no line lies in the image)."""
+        if not _in_front(model, T):
+            return float("inf")
         _, uv, n, _ = _project(model, T, K)
         _, _, valid, nll = self.lines(rgb, uv, n, scale, hist)
         return float(nll.mean()) if valid.any() else float("inf")
@@ -345,6 +359,8 @@ class ContourRefiner:
         frame = seq
         H, lines = np.zeros((6, 6)), 0
         for it, scale in enumerate(self.settings.scales):
+            if not _in_front(model, T):  # a pose behind the camera has no contour to align
+                break
             if it == 0 or (mask is None and it % self.settings.hist_every == 0):
                 frame = seq.copy()
                 self.update_histograms(frame, rgb, K, model, T, mask)

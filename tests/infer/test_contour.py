@@ -79,3 +79,13 @@ def test_the_contour_step_corrects_perturbed_poses_on_gen_data_frames(box_data, 
     print({k: np.round(v, 2) for k, v in ratios.items()})
     assert np.mean(ratios["mask"]) < 0.45
     assert np.mean(ratios["pose"]) < 0.85
+
+
+def test_a_pose_off_the_image_or_behind_the_camera_is_left_as_it_is(contour_model):
+    rgb = np.full((120, 160, 3), 100, np.uint8)
+    K = np.array([[200.0, 0, 80], [0, 200, 60], [0, 0, 1]])
+    step = ContourRefiner()
+    for t in ([5.0, 0.0, 0.5], [0.0, 0.0, -0.5]):  # far to the side; behind the camera
+        T = make_T(np.eye(3), np.array(t))
+        res = step.refine(rgb, K, contour_model, T)
+        assert np.array_equal(res.T_cam_obj, T) and res.energy == float("inf") and res.histograms.empty
