@@ -72,11 +72,14 @@ class ModelEntry:
 
 def build_net(kind: str, net: dict) -> torch.nn.Module:
     """A fresh (untrained) network of ``kind`` from its constructor arguments."""
-    from rgbtrack.models.refiner import RefineNet
+    from rgbtrack.models.refiner import FlowRefineNet, RefineNet
     from rgbtrack.models.scorer import ScoreNet
     from rgbtrack.models.segmenter import SegNet
 
     if kind == "refiner":
+        net = dict(net)
+        if net.pop("head", "regression") == "flow":
+            return FlowRefineNet(**net)
         return RefineNet(**net)
     if kind == "scorer":
         return ScoreNet(**net)

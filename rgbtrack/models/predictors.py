@@ -12,10 +12,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from rgbtrack.geometry.flow import map_grid, pose_from_correspondences, subsample
 from rgbtrack.models.crops import CropPairs, crop_pairs
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.precision import autocast, resolve_precision
-from rgbtrack.models.refiner import RefineOutput, apply_refine
+from rgbtrack.models.refiner import FLOW_STRIDE, FlowOutput, RefineOutput, apply_refine
 from rgbtrack.render.base import Renderer
 
 
@@ -72,18 +73,49 @@ class _CropNet:
         return A.to(self.device), B.to(self.device), pairs
 
 
+def pose_from_flow(out: FlowOutput, A: torch.Tensor, T: np.ndarray, radius: torch.Tensor, K_crop: np.ndarray,
+                   min_conf: float = 0.5) -> np.ndarray:
+    """The poses (N, 4, 4) float64 that the flow head's correspondences give: each rendered pixel of A (its
+    normalised xyz, channels 3:6) whose confidence is at least ``min_conf``, as an object point of the
+    hypothesis T (N, 4, 4), matched to where its flow lands in the observed crop; PnP in the crop's K_crop
+    (N, 3, 3) (``pose_from_correspondences``). radius: (N,) metres."""
+    S = A.shape[-1]
+    grid = map_grid(S, FLOW_STRIDE).numpy().reshape(2, -1).T  # (h w, 2)
+    xyz = subsample(A[:, 3:6].float(), FLOW_STRIDE).cpu().numpy()
+    flow = out.flow.float().cpu().numpy()
+    conf = torch.sigmoid(out.conf.float()).cpu().numpy()
+    r = radius.cpu().numpy()
+    T_new = np.empty_like(T)
+    for i in range(len(T)):
+        p = xyz[i].reshape(3, -1).T
+        use = (np.abs(p).sum(1) > 0) & (conf[i].reshape(-1) >= min_conf)
+        p_cam = p[use] * r[i] + T[i, :3, 3]
+        p_obj = (p_cam - T[i, :3, 3]) @ T[i, :3, :3]  # R^T (p - t), row-wise
+        uv = grid[use] + flow[i].reshape(2, -1).T[use]
+        T_new[i] = pose_from_correspondences(p_obj, uv, K_crop[i], T[i])
+    return T_new
+
+
 class PoseRefiner(_CropNet):
     """RefineNet on pose hypotheses: the one refine path of training, validation and inference."""
 
     @torch.no_grad()
-    def step(self, A: torch.Tensor, B: torch.Tensor, T: np.ndarray, radius: torch.Tensor) -> np.ndarray:
+    def step(self, A: torch.Tensor, B: torch.Tensor, T: np.ndarray, radius: torch.Tensor,
+             K_crop: np.ndarray | None = None) -> np.ndarray:
         """One iteration of hypotheses T (N, 4, 4) whose crop inputs A, B (N, C, S, S) are made; radius (N,)
-        metres. Runs in mini-batches of ``batch_size`` -> (N, 4, 4) float64."""
+        metres; K_crop (N, 3, 3) the crops' intrinsics (a flow head solves the pose in them). Runs in
+        mini-batches of ``batch_size`` -> (N, 4, 4) float64."""
         out_T = np.empty_like(np.asarray(T, np.float64))
         bs, inputs = self.batch_size, self.inputs
         for s in range(0, len(T), bs):
             with autocast(self.precision, self.device):
                 out = self.model(A[s : s + bs], B[s : s + bs])
+            if isinstance(out, FlowOutput):
+                if K_crop is None:
+                    raise ValueError("a flow-head refiner needs the crops' K_crop")
+                out_T[s : s + bs] = pose_from_flow(out, A[s : s + bs], np.asarray(T[s : s + bs], np.float64),
+                                                   radius[s : s + bs], K_crop[s : s + bs])
+                continue
             out = RefineOutput(trans=out.trans.float(), rot=out.rot.float())  # the pose update in fp32
             T_new = apply_refine(torch.as_tensor(T[s : s + bs], dtype=torch.float32, device=self.device), out,
                                  radius[s : s + bs].to(self.device), inputs["rot_rep"], inputs["rot_normalizer"],
@@ -99,13 +131,14 @@ class PoseRefiner(_CropNet):
         observed_xyz: see ``crop_inputs``."""
         Ts = [np.asarray(t.T_cam_obj, np.float64).reshape(-1, 4, 4).copy() for t in targets]
         for _ in range(iterations):
-            A, B = [], []
+            A, B, Ks = [], [], []
             for t, T in zip(targets, Ts, strict=True):
-                a, b, _ = self.crop_inputs(replace(t, T_cam_obj=T), observed_xyz)
+                a, b, pairs = self.crop_inputs(replace(t, T_cam_obj=T), observed_xyz)
                 A.append(a)
                 B.append(b)
+                Ks.append(pairs.K_crop)
             radius = torch.cat([torch.full((len(T),), float(t.radius)) for t, T in zip(targets, Ts, strict=True)])
-            T_all = self.step(torch.cat(A), torch.cat(B), np.concatenate(Ts), radius)
+            T_all = self.step(torch.cat(A), torch.cat(B), np.concatenate(Ts), radius, np.concatenate(Ks))
             Ts = np.split(T_all, np.cumsum([len(T) for T in Ts])[:-1])
         return Ts
 

@@ -25,7 +25,7 @@ from rgbtrack.geometry.se3 import (
     matrix_to_axis_angle,
     rotation_6d_to_matrix,
 )
-from rgbtrack.models.trunk import PairEncoder
+from rgbtrack.models.trunk import PairEncoder, ResBlock
 
 ROT_REPS = {"axis_angle": 3, "6d": 6}
 TRANS_REPS = ("radius", "image")
@@ -84,6 +84,45 @@ class RefineNet(nn.Module):
     def forward(self, A, B) -> RefineOutput:
         tokens = self.encoder(A, B)
         return RefineOutput(trans=self.trans_head(tokens).mean(1), rot=self.rot_head(tokens).mean(1))
+
+
+FLOW_STRIDE = 4  # the flow head's map is at 1/4 of the crop
+FLOW_UNIT = 8.0  # crop pixels per unit of the flow head's raw output
+
+
+@dataclass
+class FlowOutput:
+    """The flow head's outputs at 1/FLOW_STRIDE of the crop: flow (N, 2, S/4, S/4) crop pixels from each
+    rendered pixel to where it lands in the observed crop; conf (N, S/4, S/4) logits that it is seen there
+    and matched within a map pixel."""
+
+    flow: torch.Tensor
+    conf: torch.Tensor
+
+
+class FlowRefineNet(nn.Module):
+    """Dense refiner head (``model.head=flow``): the PairEncoder's joint features at 1/8, upsampled and fused
+    with its 1/4 features, decoded into a flow field and a per-pixel confidence. The pose update is solved
+    from those correspondences (``rgbtrack.models.predictors``), so each pair supervises every pixel.
+
+    forward(A (N, C_in, S, S) rendered at the current pose, B (N, C_in, S, S) observed) -> FlowOutput.
+    """
+
+    head = "flow"
+
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", fusion: str = "late"):
+        super().__init__()
+        self.encoder = PairEncoder(width, in_channels, positions, fusion)
+        c4 = self.encoder.encode_pair[0].conv1.in_channels  # the joint 1/4 features' channels
+        self.up = nn.Sequential(nn.Conv2d(self.encoder.dim, c4, 1), nn.BatchNorm2d(c4), nn.ReLU(inplace=True))
+        self.decode = nn.Sequential(nn.Conv2d(2 * c4, c4, 3, padding=1), nn.BatchNorm2d(c4), nn.ReLU(inplace=True),
+                                    ResBlock(c4), ResBlock(c4), nn.Conv2d(c4, 3, 1))
+
+    def forward(self, A, B) -> FlowOutput:
+        x4, x8 = self.encoder.pair_features(A, B)
+        up = nn.functional.interpolate(self.up(x8), size=x4.shape[-2:], mode="bilinear", align_corners=False)
+        out = self.decode(torch.cat([up, x4], 1))
+        return FlowOutput(flow=out[:, :2] * FLOW_UNIT, conf=out[:, 2])
 
 
 def _radius(radius, like):

@@ -121,8 +121,8 @@ class PairEncoder(nn.Module):
             self._grid = (h, w)
         return self.pos_embed.to(like.dtype)
 
-    def forward(self, A, B):
-        """A, B: (N, C_in, S, S) -> tokens (N, (S/8)^2, dim)."""
+    def pair_features(self, A, B):
+        """A, B: (N, C_in, S, S) -> the joint features at 1/4 (N, 2 c2, S/4, S/4) and at 1/8 (N, dim, S/8, S/8)."""
         A = check_shape(A, ("N", self.in_channels, "H", "W"), "A")
         B = check_shape(B, tuple(A.shape), "B")
         h, w = A.shape[-2:]
@@ -130,10 +130,14 @@ class PairEncoder(nn.Module):
             raise ValueError(f"crop size must be divisible by 8 (three stride-2 stages), got {h}x{w}")
         n = A.shape[0]
         if self.fusion == "early":
-            x = self.encode_single(torch.cat([A, B], 1))
+            x4 = self.encode_single(torch.cat([A, B], 1))
         else:
-            x = self.encode_single(torch.cat([A, B], 0))
-            x = torch.cat([x[:n], x[n:]], 1)
-        x = self.encode_pair(x)
+            x4 = self.encode_single(torch.cat([A, B], 0))
+            x4 = torch.cat([x4[:n], x4[n:]], 1)
+        return x4, self.encode_pair(x4)
+
+    def forward(self, A, B):
+        """A, B: (N, C_in, S, S) -> tokens (N, (S/8)^2, dim)."""
+        x = self.pair_features(A, B)[1]
         tokens = x.flatten(2).transpose(1, 2)
         return tokens + self._positions(x.shape[-2], x.shape[-1], tokens)

@@ -49,6 +49,7 @@ from rgbtrack.train.unroll import UnrollPool, UnrollSpec
 
 log = logging.getLogger("rgbtrack.train")
 
+REFINER_HEADS = ("regression", "flow")
 LOSS_POINTS = 256  # model points per object in the refiner's loss (of ObjectModel.model_points' 3000)
 
 # Keys of configs recorded by bundles of older versions, and what they mean now.
@@ -95,7 +96,13 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(value(m, "rot_normalizer_deg", float))),
                       trans_rep=m.trans_rep)
-        net["rot_rep"] = m.rot_rep
+        head = str(m.get("head", "regression"))  # an older bundle's config has none: regression
+        if head not in REFINER_HEADS:
+            raise ConfigError(f"model.head must be one of {list(REFINER_HEADS)}, got {head!r}")
+        if head == "flow":  # recorded only when not the default, so that earlier runs resume as they were
+            net = {"head": "flow", **{k: v for k, v in net.items() if k != "heads"}}
+        else:
+            net["rot_rep"] = m.rot_rep
         norm = str(m.loss.get("norm", "l2"))
         if norm not in LOSS_NORMS:
             raise ConfigError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")

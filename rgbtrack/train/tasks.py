@@ -16,16 +16,24 @@ from rgbtrack.data.objects import ObjectSet
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
-from rgbtrack.models.refiner import RefineOutput, decoded_rotation, refine_targets
+from rgbtrack.models.refiner import FlowOutput, RefineOutput, decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
-from rgbtrack.train.losses import LOSS_KINDS, pairwise_hinge, point_matching_loss, refiner_loss
+from rgbtrack.train.losses import (
+    LOSS_KINDS,
+    flow_loss,
+    flow_targets,
+    pairwise_hinge,
+    point_matching_loss,
+    refiner_loss,
+)
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
 from rgbtrack.train.samples import HypothesisSpec, Instance, grid_hypotheses, sample_hypotheses
 
 
 @dataclass
 class PairBatch:
-    """N = items x group_size crop pairs: A, B (N, C, S, S); T_hyp, T_gt (N, 4, 4); radius, label, obj_id (N,)."""
+    """N = items x group_size crop pairs: A, B (N, C, S, S); T_hyp, T_gt (N, 4, 4); radius, label, obj_id (N,);
+    K_crop (N, 3, 3); mask_B (N, S, S) bool, the object's visible mask in the observed crop."""
 
     A: torch.Tensor
     B: torch.Tensor
@@ -35,6 +43,8 @@ class PairBatch:
     label: torch.Tensor
     group_size: int
     obj_id: torch.Tensor
+    K_crop: torch.Tensor
+    mask_B: torch.Tensor
 
 
 def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augment: AugmentSpec | None,
@@ -61,6 +71,9 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
         T_hyp=T_hyp.to(device), T_gt=rows("T_gt").to(device), radius=radius.to(device),
         label=rows("label").to(device), group_size=L,
         obj_id=torch.from_numpy(np.repeat(cache["obj_id"][idx], L)).to(device),
+        K_crop=rows("K_crop").to(device),
+        mask_B=(rows("mask_B").bool() if "mask_B" in cache else torch.ones(A.shape[0], *A.shape[-2:], dtype=bool)
+                ).to(device),
     )
 
 
@@ -69,7 +82,7 @@ def concat_batches(a: PairBatch, b: PairBatch) -> PairBatch:
     if a.group_size != b.group_size:
         raise ValueError(f"group sizes differ: {a.group_size} and {b.group_size}")
     fields = {k: torch.cat([getattr(a, k), getattr(b, k)]) for k in ("A", "B", "T_hyp", "T_gt", "radius", "label",
-                                                                      "obj_id")}
+                                                                      "obj_id", "K_crop", "mask_B")}
     fields["A"] = fields["A"].contiguous(memory_format=torch.channels_last)
     fields["B"] = fields["B"].contiguous(memory_format=torch.channels_last)
     return PairBatch(**fields, group_size=a.group_size)
@@ -171,6 +184,9 @@ class RefinerTask(_PairTask):
 
     def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
         out = model(batch.A, batch.B)
+        if isinstance(out, FlowOutput):
+            flow, on, seen = flow_targets(batch.A, batch.T_hyp, batch.T_gt, batch.radius, batch.K_crop, batch.mask_B)
+            return flow_loss(out, flow, on, seen)
         out = RefineOutput(trans=out.trans.float(), rot=out.rot.float())
         rot_rep, rot_norm = self.inputs["rot_rep"], self.inputs["rot_normalizer"]
         if self.loss_kind == "points":

@@ -1,5 +1,7 @@
 # RefineNet: one pose update per pair, trained on perturbed ground truth (FoundationPose's recipe)
 kind: refiner
+head: regression          # regression: the pose update regressed (FoundationPose's); flow: a flow field and its
+                          # confidence at 1/4 of the crop, trained per pixel, the pose solved by PnP (GenFlow, PFA)
 rot_rep: axis_angle       # axis_angle (bounded by tanh x rot_normalizer) or 6d
 rot_normalizer_deg: 20.0
 trans_rep: image          # image: shift + log depth ratio (scale-invariant, RGB-only); radius: FoundationPose's
