@@ -4,8 +4,6 @@ The full step draws its rows from the pre-rendered crop cache, augments the obse
 network inputs; the raw step reuses one batch already in memory. Both run in this process, one after the
 other, after a warm-up. For comparison it also times steps whose crops are rendered live (frames read,
 hypotheses drawn, crops rendered and warped: the work a loader worker would do, on the same two cores).
-With ``model.unroll.iterations`` > 1 the full steps start at the pool's first refresh, so they include its
-refreshes (live rendering of the network's own poses, rendering counted as the step's cost).
 The last line is ``ratio X`` (cached step / raw step; goal <= 1.15: data preparation hidden).
 
     python scripts/bench_train.py data=data/box [model=scorer] [steps=30] [any train override]
@@ -13,7 +11,6 @@ The last line is ``ratio X`` (cached step / raw step; goal <= 1.15: data prepara
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
 import time
@@ -27,7 +24,7 @@ from rgbtrack.config import build, value
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.train.augment import AugmentSpec
-from rgbtrack.train.build import cache_spec, task_from_config, unroll_spec
+from rgbtrack.train.build import cache_spec, task_from_config
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
 from rgbtrack.train.samples import (
     CacheSpec,
@@ -41,7 +38,6 @@ from rgbtrack.train.samples import (
     split_scenes,
 )
 from rgbtrack.train.tasks import make_batch
-from rgbtrack.train.unroll import UnrollPool
 
 
 def _live_step_seconds(trainer: Trainer, data: Path, spec: CacheSpec, steps: int) -> float:
@@ -89,14 +85,7 @@ def main(argv: list[str]) -> None:
     hw = init_distributed(build(Hardware, cfg.trainer, where="trainer", distributed=False))
     loop = build(LoopSettings, cfg.train, where="train", max_steps=10**6)
     augment = build(AugmentSpec, cfg.augment, where="augment")
-    unroll = unroll_spec(cfg)
-    pool = None
-    if unroll.active:
-        pool = UnrollPool(unroll, data, objects, spec, functools.partial(cache_renderer, spec, objects), task.inputs)
-    trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, value(cfg, "seed", int), progress=False,
-                      pool=pool)
-    if pool is not None:  # the timed steps start at the first refresh (the warm-up makes the pool's renderer)
-        trainer.step = max(0, unroll.start_step - 5)
+    trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, value(cfg, "seed", int), progress=False)
 
     for _ in range(5):  # warm-up: allocator, autotuning, first-touch of the cache pages
         trainer.train_step()
@@ -121,10 +110,6 @@ def main(argv: list[str]) -> None:
           f"full step {full * 1000:.1f} ms ({loop.batch_size / full:.1f} samples/s), "
           f"raw forward+backward+step {raw * 1000:.1f} ms")
     print(f"live rendering instead of the cache: {live * 1000:.1f} ms a step, ratio {live / raw:.3f}")
-    if pool is not None:
-        print(f"unrolled pool: {pool.provenance(trainer.step, trainer.items_per_step)['unroll_refreshes']} refreshes "
-              f"of {unroll.refresh_items} pairs every {unroll.refresh_every} steps, {pool.seconds:.1f} s in all "
-              f"({pool.seconds / max(1, trainer.step - unroll.start_step) * 1000:.1f} ms a step)")
     print(f"ratio {full / raw:.3f}")
 
 

@@ -2,15 +2,16 @@
 
 The flow head of the refiner learns, for the pixels of a crop rendered at a hypothesis T_A, where each
 lands in the observed crop, whose object is at T_B; ``pose_flow`` gives that exactly from the rendered xyz,
-and ``pose_from_correspondences`` solves the pose back from such matches. Pixel centres are at integer
+and ``pose_gauss_newton`` solves the pose back from such matches (weighted, robust Gauss-Newton; RANSAC PnP
+measured worse on the flow head's matches: docs/results.md). Pixel centres are at integer
 coordinates (``rgbtrack.geometry.camera``); flows are in the crop's pixels.
 """
 
-import cv2
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.se3 import check_shape, inv_T, make_T
+from rgbtrack.geometry.se3 import check_shape, inv_T
 
 
 def map_grid(S: int, stride: int, device=None) -> torch.Tensor:
@@ -45,21 +46,37 @@ def pose_flow(xyz_A: torch.Tensor, valid_A: torch.Tensor, K: torch.Tensor, T_A: 
     return uv - grid[None], valid_A & (z.reshape(n, h, w) > 1e-6)
 
 
-def pose_from_correspondences(pts_obj: np.ndarray, uv: np.ndarray, K: np.ndarray, T_init: np.ndarray,
-                              min_points: int = 6, reproj_px: float = 2.0) -> np.ndarray:
-    """T_cam_obj (4, 4) that projects object points pts_obj (M, 3) onto pixels uv (M, 2) under K (3, 3):
-    RANSAC PnP (``cv2.solvePnPRansac``) from T_init (4, 4), refined on its inliers; T_init where fewer than
-    ``min_points`` matches, or the solution, are left."""
-    if len(pts_obj) < min_points:
-        return T_init
-    rvec, _ = cv2.Rodrigues(T_init[:3, :3])
-    tvec = T_init[:3, 3].reshape(3, 1).copy()
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        pts_obj.astype(np.float64), uv.astype(np.float64), K.astype(np.float64), None, rvec, tvec,
-        useExtrinsicGuess=True, iterationsCount=50, reprojectionError=reproj_px, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok or inliers is None or len(inliers) < min_points or tvec[2, 0] <= 0:
-        return T_init
-    i = inliers[:, 0]
-    rvec, tvec = cv2.solvePnPRefineLM(pts_obj[i].astype(np.float64), uv[i].astype(np.float64),
-                                      K.astype(np.float64), None, rvec, tvec)
-    return make_T(cv2.Rodrigues(rvec)[0], tvec[:, 0])
+def pose_gauss_newton(pts_obj: np.ndarray, uv: np.ndarray, w: np.ndarray, K: np.ndarray, T_init: np.ndarray,
+                      iterations: int = 10, huber_px: float = 2.0, damping: float = 1e-6) -> np.ndarray:
+    """T_cam_obj (4, 4) from T_init by weighted, Huber-robust Gauss-Newton on the SE(3) increment (rotation
+    about the object's centre and translation, camera axes): object points pts_obj (M, 3) should project
+    onto uv (M, 2) under K (3, 3); w (M,) their weights. Residuals beyond ``huber_px``, or twice the median
+    residual while that is larger, are down-weighted; ``damping`` times the Hessian's mean diagonal keeps a
+    step from running where few points constrain it."""
+    T = np.array(T_init, np.float64)
+    f = np.array([K[0, 0], K[1, 1]])
+    for _ in range(iterations):
+        q = pts_obj @ T[:3, :3].T  # the points about the object's centre, camera axes
+        p = q + T[:3, 3]
+        Z = p[:, 2]
+        if (Z <= 1e-6).any():
+            break
+        r = (p[:, :2] / Z[:, None] * f + K[:2, 2] - uv).reshape(-1)  # (2M,)
+        J = np.zeros((len(p), 2, 6))
+        du = np.zeros((len(p), 2, 3))
+        du[:, 0, 0], du[:, 0, 2] = f[0] / Z, -f[0] * p[:, 0] / Z**2
+        du[:, 1, 1], du[:, 1, 2] = f[1] / Z, -f[1] * p[:, 1] / Z**2
+        # dp = w x q + v: d(du . dp)/dw = q x (du row)
+        J[:, :, :3] = np.cross(q[:, None, :], du)
+        J[:, :, 3:] = du
+        J = J.reshape(-1, 6)
+        a = np.abs(r)
+        delta = max(huber_px, 2.0 * float(np.median(a)))  # far from the solution every residual is large
+        robust = np.where(a <= delta, 1.0, delta / np.maximum(a, 1e-9))
+        wr = np.repeat(w, 2) * robust
+        H = (J * wr[:, None]).T @ J
+        H += damping * np.mean(np.diag(H)) * np.eye(6)
+        xi = -np.linalg.solve(H, (J * wr[:, None]).T @ r)
+        T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix() @ T[:3, :3]
+        T[:3, 3] += xi[3:]
+    return T

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from rgbtrack.geometry.flow import map_grid, pose_from_correspondences, subsample
+from rgbtrack.geometry.flow import map_grid, pose_gauss_newton, subsample
 from rgbtrack.models.crops import CropPairs, crop_pairs
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.precision import autocast, resolve_precision
@@ -74,25 +74,28 @@ class _CropNet:
 
 
 def pose_from_flow(out: FlowOutput, A: torch.Tensor, T: np.ndarray, radius: torch.Tensor, K_crop: np.ndarray,
-                   min_conf: float = 0.5) -> np.ndarray:
+                   min_conf: float = 0.5, min_points: int = 6) -> np.ndarray:
     """The poses (N, 4, 4) float64 that the flow head's correspondences give: each rendered pixel of A (its
     normalised xyz, channels 3:6) whose confidence is at least ``min_conf``, as an object point of the
-    hypothesis T (N, 4, 4), matched to where its flow lands in the observed crop; PnP in the crop's K_crop
-    (N, 3, 3) (``pose_from_correspondences``). radius: (N,) metres."""
+    hypothesis T (N, 4, 4), matched to where its flow lands in the observed crop; weighted by its confidence
+    in a robust Gauss-Newton solve in the crop's K_crop (N, 3, 3) (``pose_gauss_newton``). A hypothesis with
+    fewer than ``min_points`` matches stays. radius: (N,) metres."""
     S = A.shape[-1]
     grid = map_grid(S, FLOW_STRIDE).numpy().reshape(2, -1).T  # (h w, 2)
     xyz = subsample(A[:, 3:6].float(), FLOW_STRIDE).cpu().numpy()
     flow = out.flow.float().cpu().numpy()
     conf = torch.sigmoid(out.conf.float()).cpu().numpy()
     r = radius.cpu().numpy()
-    T_new = np.empty_like(T)
+    T_new = np.array(T, np.float64)
     for i in range(len(T)):
         p = xyz[i].reshape(3, -1).T
-        use = (np.abs(p).sum(1) > 0) & (conf[i].reshape(-1) >= min_conf)
-        p_cam = p[use] * r[i] + T[i, :3, 3]
-        p_obj = (p_cam - T[i, :3, 3]) @ T[i, :3, :3]  # R^T (p - t), row-wise
+        c = conf[i].reshape(-1)
+        use = (np.abs(p).sum(1) > 0) & (c >= min_conf)
+        if use.sum() < min_points:
+            continue
+        p_obj = (p[use] * r[i]) @ T[i, :3, :3]  # R^T (p_cam - t): the xyz map is p_cam - t in radii
         uv = grid[use] + flow[i].reshape(2, -1).T[use]
-        T_new[i] = pose_from_correspondences(p_obj, uv, K_crop[i], T[i])
+        T_new[i] = pose_gauss_newton(p_obj, uv, c[use], K_crop[i], T[i])
     return T_new
 
 

@@ -100,28 +100,48 @@ class FlowOutput:
     conf: torch.Tensor
 
 
+def local_correlation(fa: torch.Tensor, fb: torch.Tensor, radius: int) -> torch.Tensor:
+    """Mean channel product of fa (N, C, h, w) with fb shifted by every (dx, dy) in [-radius, radius]^2:
+    (N, (2 radius + 1)^2, h, w), row-major over (dy, dx); zero where the shift leaves the map."""
+    h, w = fa.shape[-2:]
+    pb = nn.functional.pad(fb, (radius,) * 4)
+    k = 2 * radius + 1
+    return torch.stack([(fa * pb[..., dy : dy + h, dx : dx + w]).mean(1) for dy in range(k) for dx in range(k)], 1)
+
+
 class FlowRefineNet(nn.Module):
     """Dense refiner head (``model.head=flow``): the PairEncoder's joint features at 1/8, upsampled and fused
-    with its 1/4 features, decoded into a flow field and a per-pixel confidence. The pose update is solved
-    from those correspondences (``rgbtrack.models.predictors``), so each pair supervises every pixel.
+    with its 1/4 features and, with ``corr_radius`` > 0, with the local correlation of the two crops' own 1/4
+    features (how well each rendered pixel matches each observed pixel up to that many map pixels away),
+    decoded into a flow field and a per-pixel confidence. The pose update is solved from those
+    correspondences (``rgbtrack.models.predictors``), so each pair supervises every pixel.
 
     forward(A (N, C_in, S, S) rendered at the current pose, B (N, C_in, S, S) observed) -> FlowOutput.
     """
 
     head = "flow"
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", fusion: str = "late"):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", fusion: str = "late",
+                 corr_radius: int = 0):
         super().__init__()
+        if corr_radius and fusion != "late":
+            raise ValueError("the correlation needs each crop's own features: fusion late")
         self.encoder = PairEncoder(width, in_channels, positions, fusion)
+        self.corr_radius = int(corr_radius)
         c4 = self.encoder.encode_pair[0].conv1.in_channels  # the joint 1/4 features' channels
+        n_corr = (2 * self.corr_radius + 1) ** 2 if self.corr_radius else 0
         self.up = nn.Sequential(nn.Conv2d(self.encoder.dim, c4, 1), nn.BatchNorm2d(c4), nn.ReLU(inplace=True))
-        self.decode = nn.Sequential(nn.Conv2d(2 * c4, c4, 3, padding=1), nn.BatchNorm2d(c4), nn.ReLU(inplace=True),
-                                    ResBlock(c4), ResBlock(c4), nn.Conv2d(c4, 3, 1))
+        self.decode = nn.Sequential(nn.Conv2d(2 * c4 + n_corr, c4, 3, padding=1), nn.BatchNorm2d(c4),
+                                    nn.ReLU(inplace=True), ResBlock(c4), ResBlock(c4), nn.Conv2d(c4, 3, 1))
 
     def forward(self, A, B) -> FlowOutput:
         x4, x8 = self.encoder.pair_features(A, B)
         up = nn.functional.interpolate(self.up(x8), size=x4.shape[-2:], mode="bilinear", align_corners=False)
-        out = self.decode(torch.cat([up, x4], 1))
+        parts = [up, x4]
+        if self.corr_radius:
+            fa, fb = x4.chunk(2, 1)  # late fusion: A's features, then B's
+            parts.append(local_correlation(fa, fb, self.corr_radius))
+        out = self.decode(torch.cat(parts, 1))
         return FlowOutput(flow=out[:, :2] * FLOW_UNIT, conf=out[:, 2])
 
 

@@ -45,7 +45,6 @@ from rgbtrack.train.segmentation import (
     load_seg_cache,
 )
 from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
-from rgbtrack.train.unroll import UnrollPool, UnrollSpec
 
 log = logging.getLogger("rgbtrack.train")
 
@@ -100,7 +99,8 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
         if head not in REFINER_HEADS:
             raise ConfigError(f"model.head must be one of {list(REFINER_HEADS)}, got {head!r}")
         if head == "flow":  # recorded only when not the default, so that earlier runs resume as they were
-            net = {"head": "flow", **{k: v for k, v in net.items() if k != "heads"}}
+            net = {"head": "flow", **{k: v for k, v in net.items() if k != "heads"},
+                   "corr_radius": value(m, "corr_radius", int)}
         else:
             net["rot_rep"] = m.rot_rep
         norm = str(m.loss.get("norm", "l2"))
@@ -119,14 +119,6 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
         raise ConfigError(f"model.kind: unknown model kind {m.kind!r} (use model=refiner, model=scorer or "
                           "model=segmenter)")
     return task, net, hyp
-
-
-def unroll_spec(cfg: DictConfig) -> UnrollSpec:
-    """``model.unroll`` (the refiner's; a scorer or an older bundle's config has none: off)."""
-    node = cfg.model.get("unroll")
-    if cfg.model.kind != "refiner" or node is None:
-        return UnrollSpec(iterations=1)
-    return build(UnrollSpec, node, where="model.unroll")
 
 
 def hypothesis_refiner(cfg: DictConfig, hyp: HypothesisSpec):
@@ -240,7 +232,6 @@ def run(cfg: DictConfig) -> dict:
         return run_segmenter(cfg, hw, loop, augment, data, ds, objects)
     hyp_refiner = hypothesis_refiner(cfg, hypotheses_from_config(cfg.model.hypotheses))
     task, net, hyp = task_from_config(cfg, objects, hyp_refiner)
-    unroll = unroll_spec(cfg)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
     spec = cache_spec(cfg, task, hyp, train_scenes, objects, hyp_refiner)
     lead = not dist.is_initialized() or dist.get_rank() == 0
@@ -252,7 +243,7 @@ def run(cfg: DictConfig) -> dict:
         dist.barrier()  # the other processes read the cache the first one renders
     cache = load_cache(cache_dir)
     cache_s = time.perf_counter() - t0
-    make = functools.partial(cache_renderer, spec, objects)  # for validation and the unrolled pool
+    make = functools.partial(cache_renderer, spec, objects)  # for validation
 
     val = None
     if lead:
@@ -263,9 +254,8 @@ def run(cfg: DictConfig) -> dict:
         log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
                  len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
     prov = provenance(cfg, data, cache_dir, len(cache["rgb_A"]), train_scenes, val_scenes, objects)
-    pool = UnrollPool(unroll, data, objects, spec, make, task.inputs) if unroll.active else None
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
-                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"), pool=pool)
+                      provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
     t1 = time.perf_counter()
     result = trainer.fit()
     result["train_seconds"] = round(time.perf_counter() - t1, 1)

@@ -27,7 +27,6 @@ from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bund
 from rgbtrack.models.info import count_parameters
 from rgbtrack.models.precision import autocast, resolve_precision
 from rgbtrack.train.augment import AugmentSpec
-from rgbtrack.train.tasks import concat_batches, make_batch
 
 log = logging.getLogger(__name__)
 
@@ -93,16 +92,14 @@ def step_rows(n_items: int, batch: int, seed: int, step: int, rank: int, world: 
     return np.sort(rows[rank::world][:batch])
 
 
-def pairs_seen(n_items: int, batch, seed: int, steps: int, world: int) -> dict[str, float]:
+def pairs_seen(n_items: int, batch: int, seed: int, steps: int, world: int) -> dict[str, float]:
     """How much of the cache ``steps`` steps draw (all processes): distinct rows, and the mean number of
-    times each drawn row is seen (a pair seen many times is learnt by heart, not from).
-
-    batch: cache rows per step and process, or a function of the step giving them."""
-    rows_at = batch if callable(batch) else (lambda _: batch)
+    times each drawn row is seen (a pair seen many times is learnt by heart, not from); batch: cache rows per
+    step and process."""
     seen = np.zeros(n_items, bool)
     drawn = 0
     for step in range(steps):
-        n = rows_at(step) * world
+        n = batch * world
         seen[step_rows(n_items, n, seed, step, 0, 1)] = True  # every process's rows of the step
         drawn += n
     distinct = int(seen.sum())
@@ -120,13 +117,14 @@ class Trainer:
         val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
         init: a bundle or run folder whose weights a new run starts from (a resumed run keeps its own).
-        pool: an UnrollPool (refiner): pairs at the poses the current weights reach join the batches.
+        hooks: more ``Hook``s, run after ``default_hooks``.
     """
 
     def __init__(self, task, net: dict, cache: dict[str, np.ndarray], run_dir: Path, loop: LoopSettings,
                  hw: Hardware, augment: AugmentSpec | None, seed: int, val=None, provenance: dict | None = None,
-                 progress: bool = True, init: str | Path | None = None, pool=None):
-        self.task, self.net_args, self.cache, self.init, self.pool = task, dict(net), cache, init, pool
+                 progress: bool = True, init: str | Path | None = None, hooks: list[Hook] | None = None):
+        self.task, self.net_args, self.cache, self.init = task, dict(net), cache, init
+        self.hooks = list(hooks or [])
         self.run_dir, self.loop, self.hw, self.augment, self.seed = Path(run_dir), loop, hw, augment, seed
         self.val, self.provenance, self.progress = val, dict(provenance or {}), progress
         self.rank, self.world = 0, 1
@@ -144,6 +142,8 @@ class Trainer:
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=hw.precision == "fp16")
         self.step = 0
         self.best: dict | None = None
+        self.tb = None  # the run's tensorboard writer while fit runs (lead process)
+        self.step_was_best = False  # set by the Validator hook when this step's validation is the best
         self.last_val: dict | None = None
         self._renderer = None
         self._last_batch = None
@@ -155,12 +155,16 @@ class Trainer:
         return self.run_dir / "checkpoints"
 
     def _state(self) -> dict:
+        """Tensors and plain values only, so that a checkpoint loads with ``weights_only=True`` (no code runs
+        from a run folder someone else made)."""
+        name, keys, pos, has_gauss, gauss = np.random.get_state()
         return {
             "kind": self.task.kind, "net": self.net_args, "step": self.step, "model": self.model.state_dict(),
             "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(),
-            "scaler": self.scaler.state_dict(), "best": self.best, "last_val": self.last_val,
-            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
-            "pool": None if self.pool is None else self.pool.state(),
+            "scaler": self.scaler.state_dict(), "best": _plain(self.best), "last_val": _plain(self.last_val),
+            "rng": {"torch": torch.get_rng_state(), "python": random.getstate(),
+                    "numpy": {"name": str(name), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                              "has_gauss": int(has_gauss), "gauss": float(gauss)}},
         }
 
     def save_checkpoint(self, best: bool = False) -> None:
@@ -181,9 +185,10 @@ class Trainer:
         if not path.is_file():
             return False
         try:
-            st = torch.load(path, map_location=self.device, weights_only=False)
+            st = torch.load(path, map_location=self.device, weights_only=True)
         except Exception as e:  # noqa: BLE001 - any unpickling failure means the same thing here
-            raise TrainError(f"{path}: corrupt checkpoint ({type(e).__name__}); delete it to restart") from None
+            raise TrainError(f"{path}: not a checkpoint this version loads ({type(e).__name__}: corrupt, or written "
+                             f"before checkpoints held tensors and plain values only); delete it to restart") from None
         if st.get("kind") != self.task.kind or st.get("net") != self.net_args:
             raise TrainError(f"{self.run_dir} holds a {st.get('kind')} run with network {st.get('net')}; "
                              f"use another out= for {self.task.kind} {self.net_args}")
@@ -192,10 +197,9 @@ class Trainer:
         self.sched.load_state_dict(st["scheduler"])
         self.scaler.load_state_dict(st["scaler"])
         self.step, self.best, self.last_val = st["step"], st["best"], st["last_val"]
-        if self.pool is not None:
-            self.pool.load_state(st.get("pool"))
-        torch.set_rng_state(st["rng"]["torch"])
-        np.random.set_state(st["rng"]["numpy"])
+        torch.set_rng_state(st["rng"]["torch"].cpu())
+        r = st["rng"]["numpy"]
+        np.random.set_state((r["name"], r["keys"].numpy().astype(np.uint32), r["pos"], r["has_gauss"], r["gauss"]))
         random.setstate(st["rng"]["python"])
         return True
 
@@ -218,18 +222,10 @@ class Trainer:
         return autocast(self.hw.precision, self.device)
 
     def batch_at(self, step: int):
-        """This process's batch of ``step``: seeded rows of the cache (and of the pool, once it has pairs),
-        augmented with seeded draws."""
-        n_pool = self.pool_items_at(step)
-        rows = step_rows(self.task.n_items(self.cache), self.items_per_step - n_pool, self.seed, step, self.rank,
-                         self.world)
+        """This process's batch of ``step``: seeded rows of the cache, augmented with seeded draws."""
+        rows = step_rows(self.task.n_items(self.cache), self.items_per_step, self.seed, step, self.rank, self.world)
         g = _step_generator(self.seed, step, self.rank)
-        batch = self.task.make_batch(self.cache, rows, self.augment, g, self.device)
-        if n_pool:
-            later = make_batch(self.pool.arrays, self.pool.rows(n_pool, self.seed, step, self.rank),
-                               self.task.inputs, self.augment, g, self.device)
-            batch = concat_batches(batch, later)
-        return batch
+        return self.task.make_batch(self.cache, rows, self.augment, g, self.device)
 
     def optimize(self, batch) -> dict[str, float]:
         """One forward, backward and optimiser step on a batch already in memory."""
@@ -247,16 +243,11 @@ class Trainer:
         return {"loss": float(loss.detach()), "grad_norm": float(gnorm), **{k: float(v) for k, v in parts.items()}}
 
     def train_step(self) -> dict[str, float]:
-        if self.pool is not None and self.pool.due(self.step):
-            self.pool.refresh(self.model, self.cache, self.step, self.seed + 7 * self.rank, self.device)
         batch = self.batch_at(self.step)
         logs = self.optimize(batch)
         self.step += 1
         self._last_batch = batch
         return logs
-
-    def pool_items_at(self, step: int) -> int:
-        return 0 if self.pool is None else self.pool.items_at(step, self.items_per_step)
 
     @property
     def items_per_step(self) -> int:
@@ -278,15 +269,12 @@ class Trainer:
         self.model.train()
         return {k: float(v) for k, v in m.items()}
 
-    def _log_images(self, tb) -> None:
-        self.task.log_images(tb, self._last_batch, self.step)
-        if self.val is not None and self.task.kind == "refiner":
-            tb.add_image("val/before_after", self.task.overlays(self.model, self.val[0], self.renderer(),
-                                                                 self.seed, self.device), self.step,
-                         dataformats="HWC")
-
     def fit(self) -> dict:
-        """Train to max_steps (resuming if possible), then write bundle.pt; returns the final metrics."""
+        """Train to max_steps (resuming if possible), then write bundle.pt; returns the final metrics.
+
+        On the lead process the hooks (``default_hooks``, then the constructor's ``hooks``) see the run
+        begin, every step end and the run end, in that order: logging, validation and checkpoints live there,
+        so a new head or sample source changes its task, not this loop."""
         from torch.utils.tensorboard import SummaryWriter
 
         lead = self.rank == 0
@@ -296,8 +284,11 @@ class Trainer:
         if lead and not resumed:
             log.info("no checkpoint in %s: starting from step 0%s", self.ckpt_dir,
                      f" with the weights of {self.init}" if self.init is not None else "")
+        hooks = [*default_hooks(), *self.hooks] if lead else []
         # A checkpoint at step N follows that step's logs: a resumed run drops only what came after it.
-        tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resumed else None) if lead else None
+        self.tb = None
+        if lead:
+            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resumed else None)
         if lead:
             self.provenance["model"] = self.task.describe(self.model)
             log.info("%s%s; %d cache items; %d processes; %s on %s", self.provenance["model"],
@@ -305,60 +296,125 @@ class Trainer:
                      self.hw.precision, self.device)
         bar = tqdm(total=self.loop.max_steps, initial=self.step, desc=f"train {self.task.kind}", unit="step",
                    disable=not (lead and self.progress))
-        t0, s0 = time.perf_counter(), self.step
-        last_ckpt = t0
+        for h in hooks:
+            h.before_train(self)
         while self.step < self.loop.max_steps:
             logs = self.train_step()
             bar.update(1)
             bar.set_postfix(loss=f"{logs['loss']:.4f}")
-            if not lead:
-                continue
-            done = self.step == self.loop.max_steps
-            if self.step % self.loop.log_every == 0 or done:
-                for k, v in logs.items():
-                    tb.add_scalar(f"train/{k}", v, self.step)
-                tb.add_scalar("train/lr", self.sched.get_last_lr()[0], self.step)
-                tb.add_scalar("train/samples_per_s",
-                              (self.step - s0) * self.loop.batch_size * self.world / (time.perf_counter() - t0),
-                              self.step)
-            if self.step % self.loop.image_every == 0 or done:
-                self._log_images(tb)
-            is_best = False
-            if self.val is not None and (self.step % self.loop.val_every == 0 or done):
-                self.last_val = self.validate()
-                for k, v in self.last_val.items():
-                    tb.add_scalar(f"val/{k}", v, self.step)
-                is_best = self.task.better(self.last_val, self.best)
-                if is_best:
-                    self.best = {"step": self.step, **self.last_val}
-                log.info("step %d val %s", self.step, {k: round(v, 4) for k, v in self.last_val.items()})
-            by_time = self.loop.ckpt_minutes > 0 and time.perf_counter() - last_ckpt >= 60 * self.loop.ckpt_minutes
-            if self.step % self.loop.ckpt_every == 0 or done or is_best or by_time:
-                self.save_checkpoint(best=is_best)
-                last_ckpt = time.perf_counter()
+            self.step_was_best = False
+            for h in hooks:
+                h.after_step(self, logs)
         bar.close()
         if self.world > 1:
             dist.barrier()
         if lead:
-            tb.flush()
-            tb.close()
+            for h in hooks:
+                h.after_train(self)
+            self.tb.flush()
+            self.tb.close()
             self.export_bundle()
         return {"step": self.step, "best": self.best, "last_val": self.last_val}
 
     def export_bundle(self) -> Path:
         """RUNDIR/bundle.pt with the best validated weights (the last ones without validation)."""
         best_path = self.ckpt_dir / "best.pt"
-        state = (torch.load(best_path, map_location="cpu", weights_only=False)["model"] if best_path.is_file()
+        state = (torch.load(best_path, map_location="cpu", weights_only=True)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
-                **pairs_seen(self.task.n_items(self.cache), lambda s: self.items_per_step - self.pool_items_at(s),
-                             self.seed, self.step, self.world),
-                **({} if self.pool is None else self.pool.provenance(self.step, self.items_per_step)),
+                **pairs_seen(self.task.n_items(self.cache), self.items_per_step, self.seed, self.step, self.world),
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
                            provenance=_plain(prov))
         return save_bundle(self.run_dir / "bundle.pt", {self.task.kind: entry})
 
+
+
+class Hook:
+    """What ``Trainer.fit`` calls on the lead process: once before the first step, after every step (with the
+    step's logs; ``trainer.step`` is the number of steps done), once after the last. ``trainer.tb`` is the
+    run's tensorboard writer."""
+
+    def before_train(self, trainer: Trainer) -> None:  # noqa: B027 - hooks implement what they need
+        pass
+
+    def after_step(self, trainer: Trainer, logs: dict[str, float]) -> None:  # noqa: B027
+        pass
+
+    def after_train(self, trainer: Trainer) -> None:  # noqa: B027
+        pass
+
+
+def _due(trainer: Trainer, every: int) -> bool:
+    return trainer.step % every == 0 or trainer.step == trainer.loop.max_steps
+
+
+class ScalarLogger(Hook):
+    """The step's logs as ``train/*`` every ``log_every`` steps and at the last, with the learning rate and
+    the samples per second since the run (re)started."""
+
+    def before_train(self, trainer):
+        self.t0, self.s0 = time.perf_counter(), trainer.step
+
+    def after_step(self, trainer, logs):
+        if not _due(trainer, trainer.loop.log_every):
+            return
+        for k, v in logs.items():
+            trainer.tb.add_scalar(f"train/{k}", v, trainer.step)
+        trainer.tb.add_scalar("train/lr", trainer.sched.get_last_lr()[0], trainer.step)
+        rate = (trainer.step - self.s0) * trainer.loop.batch_size * trainer.world / (time.perf_counter() - self.t0)
+        trainer.tb.add_scalar("train/samples_per_s", rate, trainer.step)
+
+
+class ImageLogger(Hook):
+    """Every ``image_every`` steps and at the last: the task's images of the last batch and, where the task
+    draws them (``val_images``), of its validation frames."""
+
+    def after_step(self, trainer, logs):
+        if not _due(trainer, trainer.loop.image_every):
+            return
+        trainer.task.log_images(trainer.tb, trainer._last_batch, trainer.step)
+        draw = getattr(trainer.task, "val_images", None)
+        if trainer.val is not None and draw is not None:
+            trainer.tb.add_image("val/before_after", draw(trainer.model, trainer.val[0], trainer.renderer(),
+                                                          trainer.seed, trainer.device), trainer.step,
+                                 dataformats="HWC")
+
+
+class Validator(Hook):
+    """Every ``val_every`` steps and at the last: validation (``val/*``); a better result than the best so far
+    (``task.better``) becomes the best and marks the step (``trainer.step_was_best``) for the checkpoint."""
+
+    def after_step(self, trainer, logs):
+        if trainer.val is None or not _due(trainer, trainer.loop.val_every):
+            return
+        trainer.last_val = trainer.validate()
+        for k, v in trainer.last_val.items():
+            trainer.tb.add_scalar(f"val/{k}", v, trainer.step)
+        if trainer.task.better(trainer.last_val, trainer.best):
+            trainer.best = {"step": trainer.step, **trainer.last_val}
+            trainer.step_was_best = True
+        log.info("step %d val %s", trainer.step, {k: round(v, 4) for k, v in trainer.last_val.items()})
+
+
+class Checkpointer(Hook):
+    """A checkpoint every ``ckpt_every`` steps, at the last, after a best validation, and once ``ckpt_minutes``
+    of wall time have passed since the last one."""
+
+    def before_train(self, trainer):
+        self.last = time.perf_counter()
+
+    def after_step(self, trainer, logs):
+        minutes = trainer.loop.ckpt_minutes
+        by_time = minutes > 0 and time.perf_counter() - self.last >= 60 * minutes
+        if _due(trainer, trainer.loop.ckpt_every) or trainer.step_was_best or by_time:
+            trainer.save_checkpoint(best=trainer.step_was_best)
+            self.last = time.perf_counter()
+
+
+def default_hooks() -> list[Hook]:
+    """Logging, images, validation, then checkpoints (the last reads the validation's best)."""
+    return [ScalarLogger(), ImageLogger(), Validator(), Checkpointer()]
 
 def _plain(x):
     """Numbers, strings, lists and dicts only (a bundle loads with weights_only=True)."""

@@ -290,8 +290,8 @@ def render_item_at(renderer, objects: ObjectSet, frame, inst: Instance, spec: Ca
 
 
 def cache_renderer(spec: CacheSpec, objects: ObjectSet):
-    """A renderer of the cache's backend holding ``objects.meshes``: what the cache's crops, validation and the
-    unrolled pool are drawn with."""
+    """A renderer of the cache's backend holding ``objects.meshes``: what the cache's crops and validation are
+    drawn with."""
     from rgbtrack.render import make_renderer
 
     renderer = make_renderer(spec.renderer, **dict(spec.renderer_args))

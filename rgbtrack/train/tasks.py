@@ -77,17 +77,6 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
     )
 
 
-def concat_batches(a: PairBatch, b: PairBatch) -> PairBatch:
-    """The pairs of a, then those of b (same group size)."""
-    if a.group_size != b.group_size:
-        raise ValueError(f"group sizes differ: {a.group_size} and {b.group_size}")
-    fields = {k: torch.cat([getattr(a, k), getattr(b, k)]) for k in ("A", "B", "T_hyp", "T_gt", "radius", "label",
-                                                                      "obj_id", "K_crop", "mask_B")}
-    fields["A"] = fields["A"].contiguous(memory_format=torch.channels_last)
-    fields["B"] = fields["B"].contiguous(memory_format=torch.channels_last)
-    return PairBatch(**fields, group_size=a.group_size)
-
-
 @dataclass
 class ValFrame:
     """A held-out frame and one object instance in it (its visible mask too), loaded once for validation.
@@ -236,7 +225,7 @@ class RefinerTask(_PairTask):
         return self.summary(pose_error_table(self.refine_poses(model, frames, renderer, seed, device),
                                              frames))
 
-    def overlays(self, model, frames: list[ValFrame], renderer, seed: int, device,
+    def val_images(self, model, frames: list[ValFrame], renderer, seed: int, device,
                  n: int = 4) -> np.ndarray:
         """Image grid (H, W, 3) uint8: per row, the observed crop, then the render at the start pose and
         after k iterations blended over it (all in the start pose's window)."""

@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.data.objects import load_object
-from rgbtrack.geometry.flow import pose_flow, pose_from_correspondences
+from rgbtrack.geometry.flow import pose_flow, pose_gauss_newton
 from rgbtrack.geometry.pose_error import add
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.crops import crop_pairs
@@ -24,7 +24,7 @@ from .test_train import TINY, _scalars, run_cli
 S = 128
 
 
-def test_pose_flow_and_pnp_invert_each_other():
+def test_pose_flow_and_the_gauss_newton_solve_invert_each_other():
     rng = np.random.default_rng(0)
     p = rng.uniform(-0.05, 0.05, (1, 3, 1, 200))  # object points, one row of a "map"
     K = np.array([[600.0, 0, 64], [0, 600, 64], [0, 0, 1]])
@@ -38,8 +38,13 @@ def test_pose_flow_and_pnp_invert_each_other():
     uv_B = (uv_A + flow[0, :, 0].numpy()).T
     q = pts @ T_B[:3, :3].T + T_B[:3, 3]
     assert ok.all() and np.allclose(uv_B, q[:, :2] / q[:, 2:] * 600 + 64, atol=1e-6)
-    T = pose_from_correspondences(pts, uv_B, K, T_A)
+    T = pose_gauss_newton(pts, uv_B, np.ones(len(pts)), K, T_A, iterations=10)
     assert add(T[:3, :3], T[:3, 3], T_B[:3, :3], T_B[:3, 3], pts) < 1e-5
+    # an outlier in ten is held by the Huber weights
+    bad = uv_B.copy()
+    bad[::10] += 40.0
+    T = pose_gauss_newton(pts, bad, np.ones(len(pts)), K, T_A, iterations=10)
+    assert add(T[:3, :3], T[:3, 3], T_B[:3, :3], T_B[:3, 3], pts) < 0.002
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +71,7 @@ def box_pairs():
     return obj, T_A, T_B, out
 
 
-def test_flow_targets_carry_the_render_onto_the_observed_silhouette_and_pnp_recovers_the_pose(box_pairs):
+def test_flow_targets_carry_the_render_onto_the_observed_silhouette_and_the_solve_recovers_the_pose(box_pairs):
     obj, T_A, T_B, pairs = box_pairs
     pts = obj.model_points()
     for Ta, Tb, p in zip(T_A, T_B, pairs, strict=True):

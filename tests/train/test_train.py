@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import logging
 import os
@@ -25,11 +24,10 @@ from rgbtrack.models.bundle import build_net, load_bundle, weights_digest
 from rgbtrack.models.precision import resolve_precision
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
 from rgbtrack.render import make_renderer
-from rgbtrack.train.build import cache_spec, task_from_config
-from rgbtrack.train.loop import Hardware, LoopSettings, Trainer
-from rgbtrack.train.samples import cache_renderer, load_cache, split_scenes
+from rgbtrack.train.build import task_from_config
+from rgbtrack.train.loop import Hardware, Hook, LoopSettings, Trainer
+from rgbtrack.train.samples import load_cache
 from rgbtrack.train.tasks import make_batch
-from rgbtrack.train.unroll import UnrollPool, UnrollSpec
 from tests.conftest import REPO, compose_config, run_cli
 
 TINY = ["size.width=0.125", "size.crop_size=64", "cache.per_instance=1", "cache.val_instances=4",
@@ -140,8 +138,8 @@ def test_trained_refiner_beats_doing_nothing_on_the_pairs_it_learnt(tiny_data, t
     assert e[1, 0] < 0.8 * e[0, 0] and (e[1, 1:] < e[0, 1:]).all(), e
 
 
-def _trainer(tiny_data, run_dir, steps, with_depth=False, unroll=None, **loop):
-    """A Trainer on the tiny data's refiner cache (``unroll``: UnrollSpec fields, for a pool)."""
+def _trainer(tiny_data, run_dir, steps, with_depth=False, hooks=None, **loop):
+    """A Trainer on the tiny data's refiner cache."""
     cfg = compose_config("train", [f"data={tiny_data}", *TINY, f"train.max_steps={steps}", "train.batch_size=4"])
     objects = load_dataset_objects(tiny_data)
     task, net, hyp = task_from_config(cfg, objects)
@@ -157,15 +155,30 @@ def _trainer(tiny_data, run_dir, steps, with_depth=False, unroll=None, **loop):
     cache_dir = refiner_caches()[0]
     loop = LoopSettings(**{"max_steps": steps, "batch_size": 4, "lr": 1e-3, "warmup_steps": 2, "ckpt_every": 3,
                            "log_every": 1, "val_every": 100, "image_every": 100, **loop})
-    pool = None
-    if unroll is not None:
-        train_scenes, _ = split_scenes(BopDataset(tiny_data).scene_ids(), cfg.cache.val_fraction)
-        spec = cache_spec(cfg, task, hyp, train_scenes, objects)
-        assert spec.key() == cache_dir.name
-        make = functools.partial(cache_renderer, spec, objects)
-        pool = UnrollPool(UnrollSpec(**unroll), tiny_data, objects, spec, make, task.inputs)
     return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
-                   progress=False, pool=pool)
+                   progress=False, hooks=hooks)
+
+
+def test_a_hook_sees_the_run_begin_every_step_and_its_end(tiny_data, tmp_path):
+    class Record(Hook):
+        def __init__(self):
+            self.calls = []
+
+        def before_train(self, trainer):
+            self.calls.append(("begin", trainer.step))
+
+        def after_step(self, trainer, logs):
+            self.calls.append(("step", trainer.step, "loss" in logs))
+
+        def after_train(self, trainer):
+            self.calls.append(("end", trainer.step))
+
+    hook = Record()
+    _trainer(tiny_data, tmp_path / "h", 3, hooks=[hook]).fit()
+    assert hook.calls == [("begin", 0), ("step", 1, True), ("step", 2, True), ("step", 3, True), ("end", 3)]
+    # a checkpoint holds tensors and plain values only: it loads without running code from the file
+    state = torch.load(tmp_path / "h" / "checkpoints" / "last.pt", weights_only=True)
+    assert state["step"] == 3 and state["kind"] == "refiner"
 
 
 def test_resume_continues_bit_for_bit(tiny_data, tmp_path):
@@ -185,79 +198,6 @@ def test_resume_continues_bit_for_bit(tiny_data, tmp_path):
         assert torch.equal(v, second.model.state_dict()[k]), k
     sa, sb = straight.opt.state_dict()["state"], second.opt.state_dict()["state"]
     assert all(torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"]) for i in sa)
-
-
-UNROLL = {"iterations": 3, "start_step": 1, "refresh_every": 2, "refresh_items": 4, "pool_items": 6,
-          "batch_share": 0.5}
-
-
-def test_unrolled_pool_holds_pairs_at_the_poses_the_network_reaches(tiny_data, tmp_path):
-    trainer = _trainer(tiny_data, tmp_path / "u", 4, unroll=UNROLL)
-    pool = trainer.pool
-    trainer.train_step()
-    assert pool.filled == 0 and trainer.pool_items_at(0) == 0
-    weights = {k: v.clone() for k, v in trainer.model.state_dict().items()}
-    trainer.train_step()  # step 1 refreshes with the weights after step 0, then trains on half pool pairs
-    assert pool.filled == 4 and trainer.pool_items_at(1) == 2
-    # each pool pair is a cache row refined 1 or 2 times by those weights, re-cropped at the pose reached
-    model = build_net("refiner", trainer.net_args)
-    model.load_state_dict(weights)
-    model.eval()
-    ref = PoseRefiner(model, pool._renderer, trainer.task.inputs)
-    ds, objects, cache = BopDataset(tiny_data), pool.objects, trainer.cache
-    moved = 0
-    for slot in range(pool.filled):
-        ids = pool.arrays["ids"][slot]
-        row = int(np.flatnonzero((cache["ids"] == ids).all(1))[0])  # one cache row per instance (per_instance=1)
-        frame = ds.read_frame(int(ids[0]), int(ids[1]))
-        obj_id = int(cache["obj_id"][row])
-        obj = objects[obj_id]
-        target = CropTarget(frame.rgb, frame.camera.K, None, objects.index(obj_id), float(obj.radius),
-                            cache["T_hyp"][row].astype(np.float64))
-        once, twice = (ref.refine([target], k)[0][0] for k in (1, 2))
-        T = pool.arrays["T_hyp"][slot, 0]
-        assert min(np.abs(T - once).max(), np.abs(T - twice).max()) < 1e-4
-        moved += np.abs(T - cache["T_hyp"][row, 0]).max() > 1e-4
-        d = pool.arrays["depth_A"][slot, 0].astype(np.float32)
-        S = d.shape[0]
-        assert abs(d[S // 2 - 2 : S // 2 + 2, S // 2 - 2 : S // 2 + 2].max() - T[2, 3]) < obj.radius  # centred on T
-        assert np.allclose(pool.arrays["T_gt"][slot, 0, :3, 3], cache["T_gt"][row, 0, :3, 3], atol=1e-4)
-    assert moved == pool.filled
-    batch = trainer.batch_at(2)
-    assert len(batch.A) == trainer.items_per_step
-    pool_T = pool.arrays["T_hyp"][: pool.filled, 0]
-    from_pool = [np.abs(pool_T - T.numpy()).max((1, 2)).min() < 1e-6 for T in batch.T_hyp]
-    assert from_pool == [False, False, True, True]
-    trainer.train_step()
-    trainer.train_step()  # step 3 refreshes again: the ring of 6 wraps round
-    assert pool.filled == 6 and pool.cursor == 2
-    prov = pool.provenance(4, trainer.items_per_step)
-    assert prov["unroll_refreshes"] == 2 and prov["unroll_pairs_rendered"] == 8
-    assert prov["unroll_uses_per_pair"] == 6 / 8  # steps 1..3 take 2 pool pairs each
-
-
-def test_resume_with_an_unrolled_pool_continues_bit_for_bit(tiny_data, tmp_path):
-    straight = _trainer(tiny_data, tmp_path / "a", 6, unroll=UNROLL)
-    for _ in range(6):
-        straight.train_step()
-    first = _trainer(tiny_data, tmp_path / "b", 6, unroll=UNROLL)
-    for _ in range(3):
-        first.train_step()
-    first.save_checkpoint()
-    second = _trainer(tiny_data, tmp_path / "b", 6, unroll=UNROLL)
-    assert second.resume() and second.step == 3 and second.pool.filled == first.pool.filled
-    for _ in range(3):
-        second.train_step()
-    for k, v in straight.model.state_dict().items():
-        assert torch.equal(v, second.model.state_dict()[k]), k
-
-
-def test_unroll_spec_refuses_values_that_cannot_work():
-    with pytest.raises(ValueError, match="pool_items"):
-        UnrollSpec(iterations=3, refresh_items=8, pool_items=4)
-    with pytest.raises(ValueError, match="batch_share"):
-        UnrollSpec(iterations=3, batch_share=1.0)
-    assert not UnrollSpec(iterations=1).active and UnrollSpec(iterations=2).active
 
 
 def _killed_at(trainer, step, monkeypatch):
@@ -314,7 +254,7 @@ def test_cli_resumes_a_run_and_refuses_a_run_of_another_kind(tiny_data, tmp_path
     assert bad.returncode != 0 and "holds a refiner run" in bad.stderr and "Traceback" not in bad.stderr
     (out / "checkpoints" / "last.pt").write_bytes(b"\0" * 100)
     bad = run_cli("train", "train.max_steps=9", *args, check=False)
-    assert bad.returncode != 0 and "corrupt checkpoint" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode != 0 and "not a checkpoint this version loads" in bad.stderr and "Traceback" not in bad.stderr
 
 
 @pytest.mark.slow
@@ -334,15 +274,13 @@ def test_point_matching_loss_and_gaussian_starts_train_from_the_cli(tiny_data, t
     run end to end: the loss's three parts are logged and the bundle records how much of the cache was seen."""
     out = tmp_path / "r"
     run_cli("train", f"data={tiny_data}", f"out={out}", "model.loss.kind=points", "model.fusion=early",
-            "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4",
-            *(f"model.unroll.{k}={v}" for k, v in UNROLL.items()), *TINY)
+            "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4", *TINY)
     for part in ("rot", "xy", "z"):
         assert len(_scalars(out, f"train/{part}")) == 4
     entry = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"]
     assert entry.net["fusion"] == "early"
     assert 0 < entry.provenance["distinct_pairs_seen"] <= 10 and entry.provenance["uses_per_pair"] >= 1.0
-    assert entry.provenance["unroll_refreshes"] == 2 and entry.provenance["unroll_pairs_rendered"] == 8
-    for bad_key, says in (("model.loss.kind=ssim", "model.loss.kind"), ("model.unroll.batch_share=2", "batch_share")):
+    for bad_key, says in (("model.loss.kind=ssim", "model.loss.kind"), ("model.head=mlp", "model.head")):
         bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key, check=False)
         assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
         assert "cache" not in bad.stderr  # refused before any work
@@ -426,7 +364,6 @@ def test_observed_xyz_is_zero_without_depth(tiny_data, tmp_path, depth_input):
 @pytest.mark.parametrize("kind", ["refiner", "scorer"])
 @pytest.mark.parametrize("size,lo,hi", [("cpu", 0.9e6, 1.5e6), ("full", 15e6, 19e6)])
 def test_every_model_and_size_config_builds_its_network(kind, size, lo, hi):
-    from rgbtrack.models.bundle import build_net
     from rgbtrack.models.info import count_parameters
 
     cfg = compose_config("train", [f"model={kind}", f"size={size}"])

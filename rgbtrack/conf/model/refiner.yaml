@@ -2,6 +2,7 @@
 kind: refiner
 head: regression          # regression: the pose update regressed (FoundationPose's); flow: a flow field and its
                           # confidence at 1/4 of the crop, trained per pixel, the pose solved by PnP (GenFlow, PFA)
+corr_radius: 4            # flow head: local correlation of the two crops' 1/4 features, this many map pixels around
 rot_rep: axis_angle       # axis_angle (bounded by tanh x rot_normalizer) or 6d
 rot_normalizer_deg: 20.0
 trans_rep: image          # image: shift + log depth ratio (scale-invariant, RGB-only); radius: FoundationPose's
@@ -31,11 +32,3 @@ hypotheses:
   trans_std: [0.01, 0.01, 0.05]
   rot_std_deg: 15.0         # per Euler angle
 val_iterations: 3
-unroll:                     # train on the poses the network itself reaches (rgbtrack/train/unroll.py); measured
-                            # worse than off on the box (docs/training.md)
-  iterations: 1             # k: pairs after 1..k-1 steps of the current weights join the batches; 1 = off
-  start_step: 500           # first refresh
-  refresh_every: 50         # steps between refreshes
-  refresh_items: 64         # cache rows refined and re-rendered per refresh (they replace the pool's oldest)
-  pool_items: 512
-  batch_share: 0.5          # of each batch's items drawn from the pool
