@@ -279,7 +279,8 @@ def test_point_matching_loss_and_gaussian_starts_train_from_the_cli(tiny_data, t
         assert len(_scalars(out, f"train/{part}")) == 4
     entry = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"]
     assert entry.net["fusion"] == "early"
-    assert 0 < entry.provenance["distinct_pairs_seen"] <= 10 and entry.provenance["uses_per_pair"] >= 1.0
+    distinct = entry.provenance["distinct_pairs_seen"]  # of the 4 steps x 4 rows drawn
+    assert 0 < distinct <= 16 and entry.provenance["uses_per_pair"] == pytest.approx(16 / distinct)
     for bad_key, says in (("model.loss.kind=ssim", "model.loss.kind"), ("model.head=mlp", "model.head")):
         bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key, check=False)
         assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
