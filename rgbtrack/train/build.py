@@ -23,7 +23,7 @@ from rgbtrack.models.bundle import LEGACY_NET, BundleError, load_bundle, weights
 from rgbtrack.render import check_backend
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
-from rgbtrack.train.losses import LOSS_KINDS, LOSS_NORMS
+from rgbtrack.train.losses import LOSS_NORMS
 from rgbtrack.train.samples import (
     CACHE_DIR,
     CacheSpec,
@@ -49,7 +49,6 @@ from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
 log = logging.getLogger("rgbtrack.train")
 
 REFINER_HEADS = ("regression", "flow")
-LOSS_POINTS = 256  # model points per object in the refiner's loss (of ObjectModel.model_points' 3000)
 
 # Keys of configs recorded by bundles of older versions, and what they mean now.
 _LEGACY_HYPOTHESES = {"trans_scale_random": lambda v: ("trans_scale_p", 1.0 if v else 0.0)}
@@ -65,22 +64,12 @@ def hypotheses_from_config(node) -> HypothesisSpec:
     return build(HypothesisSpec, hyp, where="model.hypotheses")
 
 
-def loss_points(objects, n: int = LOSS_POINTS) -> dict[int, np.ndarray]:
-    """{obj_id: (n, 3)} a fixed subset of each object's model points (centred mesh), for the refiner's loss."""
-    rng = np.random.default_rng(0)
-    out = {}
-    for i in objects:
-        p = objects[i].model_points()
-        out[i] = p[rng.choice(len(p), min(n, len(p)), replace=False)].astype(np.float32)
-    return out
-
-
 def task_from_config(cfg: DictConfig, objects=None, refiner=None):
     """The task (refiner or scorer), its network arguments and its hypothesis spec.
 
-    objects (an ObjectSet): the training objects, which the refiner's point-matching loss needs; evaluations
-    that only validate leave it out. refiner: the ModelEntry that refines a scorer's grid hypotheses
-    (``hypothesis_refiner``; evaluations pass the bundle's own)."""
+    objects (an ObjectSet): the training objects (None: an evaluation that only validates, which accepts the
+    configs of bundles trained with options since removed). refiner: the ModelEntry that refines a scorer's
+    grid hypotheses (``hypothesis_refiner``; evaluations pass the bundle's own)."""
     m = cfg.model
     hyp = hypotheses_from_config(m.hypotheses)
     inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
@@ -106,13 +95,11 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
         norm = str(m.loss.get("norm", "l2"))
         if norm not in LOSS_NORMS:
             raise ConfigError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
-        # a config recorded by an older bundle has no loss.kind: it trained on the residuals
-        kind = str(m.loss.get("kind", "residual"))
-        if kind not in LOSS_KINDS:
-            raise ConfigError(f"model.loss.kind must be one of {list(LOSS_KINDS)}, got {kind!r}")
+        if objects is not None and str(m.loss.get("kind", "residual")) != "residual":  # training, not validation
+            raise ConfigError(f"model.loss.kind={m.loss.kind}: the point-matching loss was removed (it measured "
+                              "worse, docs/training.md#measured-choices); leave the key out")
         task = RefinerTask(inputs, value(m.loss, "w_trans", float), value(m.loss, "w_rot", float), hyp,
-                           value(m, "val_iterations", int), norm, kind,
-                           loss_points(objects) if objects is not None and kind == "points" else None)
+                           value(m, "val_iterations", int), norm)
     elif m.kind == "scorer":
         task = ScorerTask(inputs, value(m, "margin", float), hyp, refiner)
     else:

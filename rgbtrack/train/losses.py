@@ -6,39 +6,9 @@ import torch
 import torch.nn.functional as F
 
 from rgbtrack.geometry.flow import map_grid, pose_flow, subsample
-from rgbtrack.models.refiner import FLOW_STRIDE, FlowOutput, RefineOutput, refined_centre_depth, rotation_step
+from rgbtrack.models.refiner import FLOW_STRIDE, FlowOutput
 
 LOSS_NORMS = ("l2", "l1")
-LOSS_KINDS = ("points", "residual")
-
-
-def point_matching_loss(
-    out: RefineOutput, T_in: torch.Tensor, T_gt: torch.Tensor, points: torch.Tensor, radius: torch.Tensor,
-    rot_rep: str, rot_normalizer: float, trans_rep: str,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """CosyPose / MegaPose's disentangled loss: the refined pose taken apart into its rotation, its image-plane
-    shift and its depth, each combined with the ground truth's other parts and scored by the mean L1 distance
-    of the object's points to where the ground truth puts them, in units of the object's radius.
-
-    out: the refiner's raw outputs for T_in; T_in, T_gt: (N, 4, 4); points: (N, P, 3) object-frame points of
-    each item's object; radius: (N,) metres -> (rot + xy + z, {"rot": .., "xy": .., "z": ..}).
-    """
-    dR = rotation_step(out, rot_rep, rot_normalizer)
-    r = radius.reshape(-1, 1).to(out.trans)
-    R_gt, t_gt = T_gt[:, :3, :3], T_gt[:, :3, 3]
-    uv, z = refined_centre_depth(T_in[:, :3, 3], out.trans, r, trans_rep)
-    uv_gt, z_gt = t_gt[:, :2] / t_gt[:, 2:3], t_gt[:, 2:3]
-    target = points @ R_gt.transpose(1, 2) + t_gt[:, None]
-
-    def dist(R, t):  # mean over points of the L1 distance, / radius: (N,)
-        return ((points @ R.transpose(1, 2) + t[:, None]) - target).abs().sum(-1).mean(-1) / r[:, 0]
-
-    parts = {
-        "rot": dist(dR @ T_in[:, :3, :3], t_gt).mean(),
-        "xy": dist(R_gt, torch.cat([uv * z_gt, z_gt], 1)).mean(),
-        "z": dist(R_gt, torch.cat([uv_gt * z, z], 1)).mean(),
-    }
-    return parts["rot"] + parts["xy"] + parts["z"], {k: v.detach() for k, v in parts.items()}
 
 
 def refiner_loss(

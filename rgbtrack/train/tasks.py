@@ -18,14 +18,7 @@ from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.refiner import FlowOutput, RefineOutput, decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
-from rgbtrack.train.losses import (
-    LOSS_KINDS,
-    flow_loss,
-    flow_targets,
-    pairwise_hinge,
-    point_matching_loss,
-    refiner_loss,
-)
+from rgbtrack.train.losses import flow_loss, flow_targets, pairwise_hinge, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
 from rgbtrack.train.samples import HypothesisSpec, Instance, grid_hypotheses, sample_hypotheses
 
@@ -145,31 +138,17 @@ class _PairTask:
 
 
 class RefinerTask(_PairTask):
-    """The point-matching loss (or L2 / L1 on the pose update); validation refines start poses drawn as in
-    training 1..k times and reports ADD-S and errors.
-
-    loss_kind "points": ``point_matching_loss`` on ``points`` ({obj_id: (P, 3) centred-mesh points}, needed
-    for training only); "residual": ``refiner_loss`` (w_trans, w_rot, norm), the earlier recipe.
-    """
+    """L2 / L1 on the pose update (regression head) or the per-pixel flow loss (flow head); validation refines
+    start poses drawn as in training 1..k times and reports ADD-S and errors."""
 
     kind = "refiner"
 
     def __init__(self, inputs: dict, w_trans: float, w_rot: float, hypotheses: HypothesisSpec,
-                 val_iterations: int, norm: str = "l2", loss_kind: str = "residual",
-                 points: dict[int, np.ndarray] | None = None):
-        if loss_kind not in LOSS_KINDS:
-            raise ValueError(f"loss kind must be one of {list(LOSS_KINDS)}, got {loss_kind!r}")
+                 val_iterations: int, norm: str = "l2"):
         self.inputs = inputs
         self.w_trans, self.w_rot, self.norm = w_trans, w_rot, norm
         self.hypotheses = hypotheses
         self.val_iterations = val_iterations
-        self.loss_kind = loss_kind
-        self._points = None
-        if points:  # obj_id -> row of one (n_ids, P, 3) table
-            ids = sorted(points)
-            self._point_row = torch.full((max(ids) + 1,), -1, dtype=torch.long)
-            self._point_row[ids] = torch.arange(len(ids))
-            self._points = torch.from_numpy(np.stack([points[i] for i in ids])).float()
 
     def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
         out = model(batch.A, batch.B)
@@ -178,12 +157,6 @@ class RefinerTask(_PairTask):
             return flow_loss(out, flow, on, seen)
         out = RefineOutput(trans=out.trans.float(), rot=out.rot.float())
         rot_rep, rot_norm = self.inputs["rot_rep"], self.inputs["rot_normalizer"]
-        if self.loss_kind == "points":
-            if self._points is None:
-                raise ValueError("the point-matching loss needs the objects' points (RefinerTask(points=...))")
-            pts = self._points.to(batch.A.device)[self._point_row.to(batch.A.device)[batch.obj_id.long()]]
-            return point_matching_loss(out, batch.T_hyp.float(), batch.T_gt.float(), pts, batch.radius, rot_rep,
-                                       rot_norm, self.inputs["trans_rep"])
         t_target, r_target = refine_targets(batch.T_hyp, batch.T_gt, batch.radius, rot_rep, self.inputs["trans_rep"])
         r_pred = decoded_rotation(out, rot_rep, rot_norm)
         scale = rot_norm if rot_rep == "axis_angle" else 1.0

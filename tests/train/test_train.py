@@ -269,19 +269,20 @@ def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
     assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_point_matching_loss_and_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
-    """The recipe's alternatives (model.loss.kind=points, model.hypotheses.distribution=gaussian, early fusion)
-    run end to end: the loss's three parts are logged and the bundle records how much of the cache was seen."""
+def test_gaussian_starts_and_early_fusion_train_from_the_cli(tiny_data, tmp_path):
+    """The recipe's alternatives (model.hypotheses.distribution=gaussian, early fusion) run end to end: the
+    loss's two parts are logged and the bundle records how much of the cache was seen. The removed
+    point-matching loss and an unknown head are refused in one line, before any work."""
     out = tmp_path / "r"
-    run_cli("train", f"data={tiny_data}", f"out={out}", "model.loss.kind=points", "model.fusion=early",
+    run_cli("train", f"data={tiny_data}", f"out={out}", "model.fusion=early",
             "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4", *TINY)
-    for part in ("rot", "xy", "z"):
+    for part in ("trans", "rot"):
         assert len(_scalars(out, f"train/{part}")) == 4
     entry = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"]
     assert entry.net["fusion"] == "early"
     distinct = entry.provenance["distinct_pairs_seen"]  # of the 4 steps x 4 rows drawn
     assert 0 < distinct <= 16 and entry.provenance["uses_per_pair"] == pytest.approx(16 / distinct)
-    for bad_key, says in (("model.loss.kind=ssim", "model.loss.kind"), ("model.head=mlp", "model.head")):
+    for bad_key, says in (("model.loss.kind=points", "model.loss.kind"), ("model.head=mlp", "model.head")):
         bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key, check=False)
         assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
         assert "cache" not in bad.stderr  # refused before any work
@@ -401,7 +402,7 @@ def test_the_shipped_bundles_training_config_still_builds_its_tasks():
     entries = load_bundle(SHIPPED_BUNDLE, require=("refiner", "scorer"))
     task, net, hyp = task_from_config(OmegaConf.create(entries["refiner"].provenance["config"]))
     assert task.kind == "refiner" and task.norm == "l2" and hyp.trans_scale_p == 1.0
-    assert task.loss_kind == "residual" and hyp.distribution == "uniform"  # what older bundles trained with
+    assert hyp.distribution == "uniform"  # what older bundles trained with
     assert net == {"positions": "1d", **entries["refiner"].net}  # the constructors' default
     task, net, _ = task_from_config(OmegaConf.create(entries["scorer"].provenance["config"]))
     assert task.kind == "scorer" and net == {"positions": "1d", **entries["scorer"].net}

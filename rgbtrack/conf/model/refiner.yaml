@@ -14,13 +14,10 @@ heads: 4
 positions: 2d              # tokens' positional code: 2d (row, column) or 1d (FoundationPose's, over the token index)
 fusion: late               # late: crops joined at 1/4 resolution (FoundationPose); early: at the input (CosyPose, MegaPose)
 per_instance: 4           # training items rendered per object instance (cache.per_instance overrides)
-loss:
-  kind: residual          # residual: weighted L2/L1 on the update (w_trans, w_rot, norm); points: CosyPose/MegaPose's
-                          # disentangled point-matching L1 (rotation, image shift, depth), measured worse on held-out
-                          # data here (docs/training.md)
+loss:                     # the regression head's: weighted L2/L1 on the update (the flow head's is per pixel)
   w_trans: 1.0
   w_rot: 1.0
-  norm: l2                # residual only: l2 (squared) or l1
+  norm: l2                # l2 (squared) or l1
 hypotheses:
   group_size: 1
   distribution: uniform     # uniform: up to trans_max, rot_max_deg (trans_scale_p); gaussian: MegaPose's trans_std,
