@@ -28,6 +28,16 @@ def project_points(pts_cam, K):
     return uvw[..., :2] / uvw[..., 2:3]
 
 
+def projection_jacobian(pts_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """d uv / d p of ``project_points`` at camera-frame points pts_cam (M, 3) under K (3, 3) (no skew)
+    -> (M, 2, 3)."""
+    X, Y, Z = pts_cam[:, 0], pts_cam[:, 1], pts_cam[:, 2]
+    J = np.zeros((len(pts_cam), 2, 3))
+    J[:, 0, 0], J[:, 0, 2] = K[0, 0] / Z, -K[0, 0] * X / Z**2
+    J[:, 1, 1], J[:, 1, 2] = K[1, 1] / Z, -K[1, 1] * Y / Z**2
+    return J
+
+
 def backproject(uv, z, K):
     """Camera-frame points at depth ``z`` (along the optical axis, not the ray) seen at pixels ``uv``.
 

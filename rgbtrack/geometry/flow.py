@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.geometry.camera import projection_jacobian
 from rgbtrack.geometry.se3 import check_shape, inv_T
 
 
@@ -63,9 +64,7 @@ def pose_gauss_newton(pts_obj: np.ndarray, uv: np.ndarray, w: np.ndarray, K: np.
             break
         r = (p[:, :2] / Z[:, None] * f + K[:2, 2] - uv).reshape(-1)  # (2M,)
         J = np.zeros((len(p), 2, 6))
-        du = np.zeros((len(p), 2, 3))
-        du[:, 0, 0], du[:, 0, 2] = f[0] / Z, -f[0] * p[:, 0] / Z**2
-        du[:, 1, 1], du[:, 1, 2] = f[1] / Z, -f[1] * p[:, 1] / Z**2
+        du = projection_jacobian(p, K)
         # dp = w x q + v: d(du . dp)/dw = q x (du row)
         J[:, :, :3] = np.cross(q[:, None, :], du)
         J[:, :, 3:] = du

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.config import Configurable
+from rgbtrack.geometry.camera import projection_jacobian
 from rgbtrack.geometry.rotations import icosphere_views, view_rotation
 from rgbtrack.geometry.se3 import make_T
 
@@ -322,12 +323,7 @@ class ContourRefiner:
         if lines < 6:
             return T, np.zeros((6, 6)), lines
         p, n = p[valid], n[valid]
-        f = np.diag(K)[:2]
-        X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
-        du = np.zeros((lines, 2, 3))  # d uv / d p
-        du[:, 0, 0], du[:, 0, 2] = f[0] / Z, -f[0] * X / Z**2
-        du[:, 1, 1], du[:, 1, 2] = f[1] / Z, -f[1] * Y / Z**2
-        g = np.einsum("li,lij->lj", n, du)  # n^T du/dp: (L, 3)
+        g = np.einsum("li,lij->lj", n, projection_jacobian(p, K))  # n^T du/dp: (L, 3)
         q = p - T[:3, 3]  # rotation about the object's centre: dp = w x q, and g . (w x q) = w . (q x g)
         J = np.concatenate([np.cross(q, g), g], 1)  # (L, 6)
         w = 1.0 / var
