@@ -9,10 +9,9 @@ coordinates (``rgbtrack.geometry.camera``); flows are in the crop's pixels.
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
-from rgbtrack.geometry.camera import projection_jacobian
-from rgbtrack.geometry.se3 import check_shape, inv_T
+from rgbtrack.geometry.camera import project_points, projection_jacobian
+from rgbtrack.geometry.se3 import apply_centred_increment, centred_jacobian, check_shape, inv_T
 
 
 def map_grid(S: int, stride: int, device=None) -> torch.Tensor:
@@ -55,27 +54,18 @@ def pose_gauss_newton(pts_obj: np.ndarray, uv: np.ndarray, w: np.ndarray, K: np.
     residual while that is larger, are down-weighted; ``damping`` times the Hessian's mean diagonal keeps a
     step from running where few points constrain it."""
     T = np.array(T_init, np.float64)
-    f = np.array([K[0, 0], K[1, 1]])
     for _ in range(iterations):
         q = pts_obj @ T[:3, :3].T  # the points about the object's centre, camera axes
         p = q + T[:3, 3]
-        Z = p[:, 2]
-        if (Z <= 1e-6).any():
+        if (p[:, 2] <= 1e-6).any():
             break
-        r = (p[:, :2] / Z[:, None] * f + K[:2, 2] - uv).reshape(-1)  # (2M,)
-        J = np.zeros((len(p), 2, 6))
-        du = projection_jacobian(p, K)
-        # dp = w x q + v: d(du . dp)/dw = q x (du row)
-        J[:, :, :3] = np.cross(q[:, None, :], du)
-        J[:, :, 3:] = du
-        J = J.reshape(-1, 6)
+        r = (project_points(p, K) - uv).reshape(-1)  # (2M,)
+        J = centred_jacobian(q[:, None, :], projection_jacobian(p, K)).reshape(-1, 6)  # (2M, 6)
         a = np.abs(r)
         delta = max(huber_px, 2.0 * float(np.median(a)))  # far from the solution every residual is large
         robust = np.where(a <= delta, 1.0, delta / np.maximum(a, 1e-9))
         wr = np.repeat(w, 2) * robust
         H = (J * wr[:, None]).T @ J
         H += damping * np.mean(np.diag(H)) * np.eye(6)
-        xi = -np.linalg.solve(H, (J * wr[:, None]).T @ r)
-        T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix() @ T[:3, :3]
-        T[:3, 3] += xi[3:]
+        T = apply_centred_increment(T, -np.linalg.solve(H, (J * wr[:, None]).T @ r))
     return T

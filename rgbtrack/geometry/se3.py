@@ -132,3 +132,22 @@ def rotation_6d_to_matrix(x):
     a2 = x[..., 3:]
     b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
     return torch.stack([b1, b2, torch.linalg.cross(b1, b2, dim=-1)], dim=-2)
+
+
+def apply_centred_increment(T, xi):
+    """T_cam_obj (4, 4) numpy moved by xi (6,): a rotation by the rotation vector xi[:3] about the object's
+    centre and a translation xi[3:], both in camera axes (R+ = exp(xi[:3]) R, t+ = t + xi[3:]).
+
+    Its Jacobian for a camera-frame point p = R q + t is dp = xi[:3] x (R q) + xi[3:] (``centred_jacobian``).
+    """
+    out = np.array(T, np.float64)
+    out[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix() @ out[:3, :3]
+    out[:3, 3] += xi[3:]
+    return out
+
+
+def centred_jacobian(q, g):
+    """d (g . p) / d xi of ``apply_centred_increment`` for rows g (..., 3) of a derivative with respect to the
+    camera-frame point and q (..., 3) the point relative to the object's centre (R q): (..., 6), since
+    g . (w x q) = w . (q x g)."""
+    return np.concatenate([np.cross(q, g), g], -1)

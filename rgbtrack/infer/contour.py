@@ -23,12 +23,12 @@ from typing import ClassVar
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from rgbtrack.config import Configurable
-from rgbtrack.geometry.camera import projection_jacobian
+from rgbtrack.geometry.camera import backproject, project_points, projection_jacobian
+from rgbtrack.geometry.masks import mask_box
 from rgbtrack.geometry.rotations import icosphere_views, view_rotation
-from rgbtrack.geometry.se3 import make_T
+from rgbtrack.geometry.se3 import apply_centred_increment, centred_jacobian, make_T
 
 
 @dataclass(frozen=True)
@@ -93,9 +93,8 @@ def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int
             pick = np.linspace(0, len(c), m, endpoint=False).astype(int)
             rows.append((c[pick], n2[pick], np.full(m, i)))
         px, n2, ids = (np.concatenate(x) for x in zip(*rows, strict=True))
-        z = depth[px[:, 1], px[:, 0]]
-        edge = px + 0.5 * n2  # a contour pixel is inside the silhouette: its edge is half a pixel out
-        p_cam = np.stack([(edge[:, 0] - K[0, 2]) * z / f, (edge[:, 1] - K[1, 2]) * z / f, z], 1)
+        # a contour pixel is inside the silhouette: its edge is half a pixel out
+        p_cam = backproject(px + 0.5 * n2, depth[px[:, 1], px[:, 0]].astype(np.float64), K)
         points[v] = (p_cam - T[:3, 3]) @ R  # R^T (p - t), row-wise
         normals[v] = np.concatenate([n2, np.zeros((len(n2), 1))], 1) @ R
         loop[v] = ids
@@ -160,12 +159,9 @@ def _project(model: ContourModel, T: np.ndarray, K: np.ndarray):
     v = model.view(T)
     R, t = T[:3, :3], T[:3, 3]
     p = model.points[v] @ R.T + t
-    d = model.normals[v] @ R.T
-    Z = p[:, 2:3]
-    uv = p[:, :2] / Z * np.diag(K)[:2] + K[:2, 2]
-    # the image direction of d at p (the projection's derivative)
-    n = np.diag(K)[:2] * (d[:, :2] * Z - p[:, :2] * d[:, 2:3]) / Z**2
+    n = np.einsum("pij,pj->pi", projection_jacobian(p, K), model.normals[v] @ R.T)  # the normals' image direction
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    uv = project_points(p, K)
     return p, uv, n, model.loop[v]
 
 
@@ -247,8 +243,7 @@ class ContourRefiner:
         H, W = hw
         pad = self.settings.margin + self.settings.band + 2
         if mask is not None:
-            ys, xs = np.nonzero(mask)
-            x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+            x0, y0, x1, y1 = mask_box(mask) + [0, 0, 1, 1]  # end-exclusive
         else:
             _, uv, _, loops = _project(model, T, K)
             x0, y0 = np.floor(uv.min(0)).astype(int)
@@ -318,25 +313,22 @@ class ContourRefiner:
              hist: ColorHistograms) -> tuple[np.ndarray, np.ndarray, int]:
         """One regularised Gauss-Newton iteration from pose T (4, 4) -> (pose, Hessian (6, 6), lines used)."""
         p, uv, n, _ = _project(model, T, K)
-        mean, var, valid, _ = self.lines(rgb, uv, n, scale, hist)
+        mean, var, valid, nll = self.lines(rgb, uv, n, scale, hist)
         lines = int(valid.sum())
         if lines < 6:
             return T, np.zeros((6, 6)), lines
+        e0 = float(nll.mean())  # the energy at T (``energy``)
         p, n = p[valid], n[valid]
         g = np.einsum("li,lij->lj", n, projection_jacobian(p, K))  # n^T du/dp: (L, 3)
-        q = p - T[:3, 3]  # rotation about the object's centre: dp = w x q, and g . (w x q) = w . (q x g)
-        J = np.concatenate([np.cross(q, g), g], 1)  # (L, 6)
+        J = centred_jacobian(p - T[:3, 3], g)  # (L, 6)
         w = 1.0 / var
         H = (J * w[:, None]).T @ J
         reg = np.diag([self.settings.lambda_rot] * 3 + [self.settings.lambda_trans] * 3)
         xi = np.linalg.solve(H + reg, (J * (w * mean)[:, None]).sum(0))
         # kept only where it lowers the energy (halved up to `backtrack` times): lines that are wrong
         # together (a look-alike background) cannot run away with the pose
-        e0 = self.energy(rgb, K, model, T, scale, hist)
         for _ in range(self.settings.backtrack + 1):
-            T_new = T.copy()
-            T_new[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix() @ T[:3, :3]
-            T_new[:3, 3] += xi[3:]
+            T_new = apply_centred_increment(T, xi)
             if self.energy(rgb, K, model, T_new, scale, hist) <= e0:
                 return T_new, H, lines
             xi = xi / 2
