@@ -46,7 +46,7 @@ class ModelEntry:
     Attributes:
         kind: "refiner", "scorer" or "segmenter".
         net: constructor arguments of the network (RefineNet / ScoreNet / SegNet).
-        inputs: how crops are made: crop_size, crop_ratio, depth_input, validity, min_depth, and for the
+        inputs: how crops are made: crop_size, crop_ratio, depth_input, min_depth, and for the
             refiner rot_rep and rot_normalizer (radians); the segmenter's: input_hw, obj_ids, names (one per
             output channel), threshold.
         state_dict: the weights.
@@ -150,6 +150,9 @@ def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, Mo
             raise BundleError(f"{path}: {kind} entry is incomplete (missing {err})") from None
         if kind != entry.kind or kind not in KINDS:
             raise BundleError(f"{path}: entry {kind!r} holds a {entry.kind!r} network")
+        if entry.inputs.get("validity") or entry.net.get("fusion", "late") != "late":
+            raise BundleError(f"{path}: its {kind} was trained with the validity channel or early fusion, "
+                              "which were removed (they measured worse); retrain it")
         if weights_digest(entry.state_dict) != digest:
             raise BundleError(f"{path}: {kind} weights fail their checksum (file corrupt)")
         entries[kind] = entry

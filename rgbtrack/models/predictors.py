@@ -68,7 +68,7 @@ class _CropNet:
             torch.from_numpy(pairs.rgb_A), torch.from_numpy(pairs.depth_A), torch.from_numpy(pairs.rgb_B),
             None if pairs.depth_B is None else torch.from_numpy(pairs.depth_B), torch.from_numpy(pairs.K_crop),
             torch.as_tensor(T[:, :3, 3], dtype=torch.float32), torch.full((n,), float(target.radius)),
-            min_depth=self.inputs["min_depth"], validity=self.inputs["validity"],
+            min_depth=self.inputs["min_depth"],
         )
         return A.to(self.device), B.to(self.device), pairs
 

@@ -72,12 +72,11 @@ class RefineNet(nn.Module):
         heads: int = 4,
         dropout: float = 0.0,
         positions: str = "2d",
-        fusion: str = "late",
     ):
         super().__init__()
         rot_dim = _rot_dim(rot_rep)
         self.rot_rep = rot_rep
-        self.encoder = PairEncoder(width, in_channels, positions, fusion)
+        self.encoder = PairEncoder(width, in_channels, positions)
         self.trans_head = _head(self.encoder.dim, heads, dropout, 3)
         self.rot_head = _head(self.encoder.dim, heads, dropout, rot_dim)
 
@@ -121,12 +120,9 @@ class FlowRefineNet(nn.Module):
 
     head = "flow"
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", fusion: str = "late",
-                 corr_radius: int = 0):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", corr_radius: int = 0):
         super().__init__()
-        if corr_radius and fusion != "late":
-            raise ValueError("the correlation needs each crop's own features: fusion late")
-        self.encoder = PairEncoder(width, in_channels, positions, fusion)
+        self.encoder = PairEncoder(width, in_channels, positions)
         self.corr_radius = int(corr_radius)
         c4 = self.encoder.encode_pair[0].conv1.in_channels  # the joint 1/4 features' channels
         n_corr = (2 * self.corr_radius + 1) ** 2 if self.corr_radius else 0
@@ -139,7 +135,7 @@ class FlowRefineNet(nn.Module):
         up = nn.functional.interpolate(self.up(x8), size=x4.shape[-2:], mode="bilinear", align_corners=False)
         parts = [up, x4]
         if self.corr_radius:
-            fa, fb = x4.chunk(2, 1)  # late fusion: A's features, then B's
+            fa, fb = x4.chunk(2, 1)  # A's features, then B's
             parts.append(local_correlation(fa, fb, self.corr_radius))
         out = self.decode(torch.cat(parts, 1))
         return FlowOutput(flow=out[:, :2] * FLOW_UNIT, conf=out[:, 2])

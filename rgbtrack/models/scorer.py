@@ -17,9 +17,9 @@ class ScoreNet(nn.Module):
     """
 
     def __init__(self, width: float = 1.0, in_channels: int = 6, heads: int = 4, dropout: float = 0.0,
-                 positions: str = "2d", fusion: str = "late"):
+                 positions: str = "2d"):
         super().__init__()
-        self.encoder = PairEncoder(width, in_channels, positions, fusion)
+        self.encoder = PairEncoder(width, in_channels, positions)
         dim = self.encoder.dim
         self.token_attention = nn.TransformerEncoderLayer(
             dim, heads, dim_feedforward=dim, dropout=dropout, batch_first=True

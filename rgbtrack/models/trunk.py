@@ -52,7 +52,6 @@ def sinusoidal_embedding_2d(h, w, dim, device=None, dtype=torch.float32):
 
 
 POSITIONS = ("1d", "2d")
-FUSIONS = ("late", "early")
 
 
 class ResBlock(nn.Module):
@@ -74,31 +73,25 @@ class ResBlock(nn.Module):
 class PairEncoder(nn.Module):
     """Encode crop pairs into tokens: A, B (N, C_in, S, S) -> (N, (S/8)^2, dim), dim = round(512 * width).
 
-    ``fusion`` "late" (FoundationPose's): A and B share the first stage (stacked on the batch axis, so
-    BatchNorm sees both), are concatenated on channels at 1/4 resolution and go through a joint stage.
-    "early" (CosyPose / MegaPose): A and B are concatenated on channels at the input, so the first layers
-    compare the two crops pixel by pixel; its first stage has twice the channels and the same output
-    width, about twice its cost. Tokens carry a fixed sinusoidal positional code: over the row-major token
-    index ("1d", FoundationPose's) or over row and column ("2d").
+    A and B share the first stage (stacked on the batch axis, so BatchNorm sees both), are concatenated on
+    channels at 1/4 resolution and go through a joint stage: FoundationPose's late fusion (early fusion
+    measured worse, docs/training.md#measured-choices). Tokens carry a fixed sinusoidal positional code:
+    over the row-major token index ("1d", FoundationPose's) or over row and column ("2d").
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", fusion: str = "late"):
+    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d"):
         super().__init__()
         if positions not in POSITIONS:
             raise ValueError(f"positions must be one of {list(POSITIONS)}, got {positions!r}")
-        if fusion not in FUSIONS:
-            raise ValueError(f"fusion must be one of {list(FUSIONS)}, got {fusion!r}")
         c1, c2, c3 = _channels(64, width), _channels(128, width), _channels(512, width)
         self.in_channels = in_channels
         self.positions = positions
-        self.fusion = fusion
         self.dim = c3
-        k = 2 if fusion == "early" else 1  # early: one stream of both crops, as wide as the two late ones
         self.encode_single = nn.Sequential(
-            _conv_bn_relu(k * in_channels, k * c1, 7, 2),
-            _conv_bn_relu(k * c1, k * c2, 3, 2),
-            ResBlock(k * c2),
-            ResBlock(k * c2),
+            _conv_bn_relu(in_channels, c1, 7, 2),
+            _conv_bn_relu(c1, c2, 3, 2),
+            ResBlock(c2),
+            ResBlock(c2),
         )
         self.encode_pair = nn.Sequential(
             ResBlock(2 * c2),
@@ -129,11 +122,8 @@ class PairEncoder(nn.Module):
         if h % 8 or w % 8:
             raise ValueError(f"crop size must be divisible by 8 (three stride-2 stages), got {h}x{w}")
         n = A.shape[0]
-        if self.fusion == "early":
-            x4 = self.encode_single(torch.cat([A, B], 1))
-        else:
-            x4 = self.encode_single(torch.cat([A, B], 0))
-            x4 = torch.cat([x4[:n], x4[n:]], 1)
+        x4 = self.encode_single(torch.cat([A, B], 0))
+        x4 = torch.cat([x4[:n], x4[n:]], 1)
         return x4, self.encode_pair(x4)
 
     def forward(self, A, B):

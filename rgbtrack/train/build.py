@@ -49,6 +49,9 @@ from rgbtrack.train.tasks import RefinerTask, ScorerTask, load_val_frames
 log = logging.getLogger("rgbtrack.train")
 
 REFINER_HEADS = ("regression", "flow")
+# Options that measured worse and were removed, with the value that every run since trains with: a recorded
+# config that sets them otherwise is refused when training and accepted when validating an older bundle.
+REMOVED_OPTIONS = {"validity": False, "fusion": "late", "loss.kind": "residual"}
 
 # Keys of configs recorded by bundles of older versions, and what they mean now.
 _LEGACY_HYPOTHESES = {"trans_scale_random": lambda v: ("trans_scale_p", 1.0 if v else 0.0)}
@@ -73,14 +76,16 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
     m = cfg.model
     hyp = hypotheses_from_config(m.hypotheses)
     inputs = {"crop_size": value(cfg.size, "crop_size", int), "crop_ratio": value(m, "crop_ratio", float),
-              "depth_input": value(m, "depth_input", bool), "validity": value(m, "validity", bool),
-              "min_depth": value(m, "min_depth", float)}
+              "depth_input": value(m, "depth_input", bool), "min_depth": value(m, "min_depth", float)}
+    if objects is not None:  # training, not validation
+        for key, default in REMOVED_OPTIONS.items():
+            got = OmegaConf.select(m, key, default=default)
+            if got != default:
+                raise ConfigError(f"model.{key}={got}: removed, it measured worse "
+                                  "(docs/training.md#measured-choices); leave the key out")
     # A config recorded by an older bundle may lack positions: its network was built with LEGACY_NET's.
-    net = {"width": value(cfg.size, "width", float), "in_channels": 7 if inputs["validity"] else 6,
-           "heads": value(m, "heads", int), "positions": str(m.get("positions", LEGACY_NET["positions"]))}
-    fusion = str(m.get("fusion", "late"))
-    if fusion != "late":  # recorded only when not the default, so that earlier runs resume as they were
-        net["fusion"] = fusion
+    net = {"width": value(cfg.size, "width", float), "heads": value(m, "heads", int),
+           "positions": str(m.get("positions", LEGACY_NET["positions"]))}
     if m.kind == "refiner":
         inputs.update(rot_rep=m.rot_rep, rot_normalizer=float(np.deg2rad(value(m, "rot_normalizer_deg", float))),
                       trans_rep=m.trans_rep)
@@ -95,9 +100,6 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
         norm = str(m.loss.get("norm", "l2"))
         if norm not in LOSS_NORMS:
             raise ConfigError(f"model.loss.norm must be one of {list(LOSS_NORMS)}, got {norm!r}")
-        if objects is not None and str(m.loss.get("kind", "residual")) != "residual":  # training, not validation
-            raise ConfigError(f"model.loss.kind={m.loss.kind}: the point-matching loss was removed (it measured "
-                              "worse, docs/training.md#measured-choices); leave the key out")
         task = RefinerTask(inputs, value(m.loss, "w_trans", float), value(m.loss, "w_rot", float), hyp,
                            value(m, "val_iterations", int), norm)
     elif m.kind == "scorer":

@@ -14,7 +14,7 @@ import torch
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import ObjectSet
 from rgbtrack.geometry.pose_error import adds
-from rgbtrack.models.inputs import pair_inputs
+from rgbtrack.models.inputs import IN_CHANNELS, pair_inputs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.refiner import FlowOutput, RefineOutput, decoded_rotation, refine_targets
 from rgbtrack.train.augment import AugmentSpec, augment_rgb
@@ -57,7 +57,7 @@ def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augm
     radius = torch.from_numpy(np.repeat(cache["radius"][idx], L)).float()
     A, B = pair_inputs(
         rows("rgb_A"), rows("depth_A").float(), rgb_B, rows("depth_B").float() if inputs["depth_input"] else None,
-        rows("K_crop"), T_hyp[:, :3, 3], radius, min_depth=inputs["min_depth"], validity=inputs["validity"],
+        rows("K_crop"), T_hyp[:, :3, 3], radius, min_depth=inputs["min_depth"],
     )
     return PairBatch(
         A=A.to(device, memory_format=torch.channels_last), B=B.to(device, memory_format=torch.channels_last),
@@ -128,7 +128,7 @@ class _PairTask:
         from rgbtrack.models.info import describe
 
         gs = self.hypotheses.group_size if self.kind == "scorer" else None
-        return describe(model, self.inputs["crop_size"], 7 if self.inputs["validity"] else 6, gs)
+        return describe(model, self.inputs["crop_size"], IN_CHANNELS, gs)
 
     @staticmethod
     def log_images(tb, batch: PairBatch, step: int) -> None:

@@ -8,7 +8,7 @@ import torch
 from rgbtrack.export import join_runs
 from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bundle, save_bundle
 
-INPUTS = {"crop_size": 64, "crop_ratio": 1.2, "depth_input": False, "validity": False, "min_depth": 0.001,
+INPUTS = {"crop_size": 64, "crop_ratio": 1.2, "depth_input": False, "min_depth": 0.001,
           "rot_rep": "axis_angle", "rot_normalizer": 0.349}
 
 
@@ -36,6 +36,12 @@ def test_round_trip_keeps_weights_and_settings(tmp_path):
                      state_dict=e.state_dict)
     save_bundle(tmp_path / "old.pt", {"refiner": old})
     assert load_bundle(tmp_path / "old.pt")["refiner"].net["positions"] == "1d"
+    # one trained with an option since removed (the validity channel, early fusion) is refused in one line
+    for net, inputs in (({**e.net, "in_channels": 7}, {**INPUTS, "validity": True}),
+                        ({**e.net, "fusion": "early"}, INPUTS)):
+        save_bundle(tmp_path / "removed.pt", {"refiner": ModelEntry("refiner", net, inputs, e.state_dict)})
+        with pytest.raises(BundleError, match="removed.pt: .*removed"):
+            load_bundle(tmp_path / "removed.pt")
 
 
 def test_export_joins_a_refiner_run_and_a_scorer_run(tmp_path):

@@ -54,18 +54,6 @@ def test_refinenet_output_shapes(rot_rep, rot_dim):
     assert net.encoder(*_pair(2, 64)).shape == (2, 64, net.encoder.dim) and net.encoder.dim == 128
 
 
-def test_early_fusion_compares_the_crops_from_the_first_layer():
-    net = RefineNet(width=0.25, fusion="early").eval()
-    A, B = _pair(2, 64)
-    assert net.encoder(A, B).shape == (2, 64, net.encoder.dim)
-    assert net.encoder.encode_single[0][0].in_channels == 2 * A.shape[1]  # both crops in the first conv
-    with torch.no_grad():  # the first layer's output already depends on B, not only A
-        first = net.encoder.encode_single[0]
-        assert not torch.allclose(first(torch.cat([A, B], 1)), first(torch.cat([A, A], 1)))
-    with pytest.raises(ValueError, match="fusion"):
-        RefineNet(width=0.25, fusion="middle")
-
-
 def test_scorenet_output_shape_and_group_check():
     net = ScoreNet(width=0.25)
     assert net(*_pair(6, 64), group_size=3).shape == (2, 3)
@@ -177,7 +165,7 @@ def test_xyz_map_plane_values_and_range_cut():
     assert (xyz[:, :, 0, 0] == 0).all()
 
 
-def test_pair_inputs_rgb_only_and_validity():
+def test_pair_inputs_rgb_only():
     depth, K, t_center, radius, *_ = _plane_case()
     depth[0, 20, 10] = 0.0
     rng = np.random.default_rng(3)
@@ -189,25 +177,18 @@ def test_pair_inputs_rgb_only_and_validity():
     torch.testing.assert_close(A[:, 3:], xyz_map(depth, K, t_center, radius, 0.001))
     assert (B[:, 3:] == 0).all()
 
-    A7, B7 = pair_inputs(A[:, :3], depth, B[:, :3], None, K, t_center, radius, validity=True)
-    assert A7.shape == B7.shape == (2, 7, 32, 32)
-    torch.testing.assert_close(A7[:, :6], A)
-    assert (B7[:, 3:] == 0).all()
-    # Valid where depth is present and all of |xyz| < 2: the in-range window is cols 3..17 of row 20.
-    assert A7[0, 6, 20, 10] == 0 and A7[0, 6, 20, 11] == 1 and A7[0, 6, 20, 19] == 0
-    assert set(A7[:, 6].unique().tolist()) == {0.0, 1.0}
-
     depth_B = depth.clone()
     depth_B[:, :, 15] = 0.0
-    _, B7 = pair_inputs(rgb_A, depth, rgb_B, depth_B, K, t_center, radius, validity=True)
-    assert (B7[:, 6, :, 15] == 0).all() and (B7[:, 3:6, :, 15] == 0).all() and B7[:, 6].sum() > 0
+    _, B = pair_inputs(rgb_A, depth, rgb_B, depth_B, K, t_center, radius)
+    torch.testing.assert_close(B[:, 3:], xyz_map(depth_B, K, t_center, radius, 0.001))
+    assert (B[:, 3:, :, 15] == 0).all() and (B[:, 3:] != 0).any()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
 def test_pair_inputs_keep_device():
     depth, K, t_center, radius, *_ = _plane_case()
     rgb = torch.rand(2, 3, 32, 32, device="cuda")
-    A, B = pair_inputs(rgb, depth.cuda(), rgb, None, K.numpy(), t_center, radius, validity=True)
+    A, B = pair_inputs(rgb, depth.cuda(), rgb, None, K.numpy(), t_center, radius)
     assert A.device.type == B.device.type == "cuda"
 
 

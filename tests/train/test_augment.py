@@ -151,7 +151,7 @@ def test_the_cache_holds_the_visible_mask_cut_like_the_observed_crop(occluded_bo
 
     # make_batch swaps the background behind it: the object's pixels stay, the grey goes
     cache = {k: np.stack([v]) for k, v in item.items() if v is not None}
-    inputs = {"depth_input": False, "min_depth": 0.001, "validity": False}
+    inputs = {"depth_input": False, "min_depth": 0.001}
     args = (cache, np.array([0]), inputs)
     plain = make_batch(*args, None, _g(), torch.device("cpu")).B[:, :3]
     swapped = make_batch(*args, _spec(p_background=1.0), _g(), torch.device("cpu")).B[:, :3]

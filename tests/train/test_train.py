@@ -21,6 +21,7 @@ from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.geometry.se3 import rotation_angle
 from rgbtrack.models.bundle import build_net, load_bundle, weights_digest
+from rgbtrack.models.inputs import IN_CHANNELS
 from rgbtrack.models.precision import resolve_precision
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
 from rgbtrack.render import make_renderer
@@ -269,20 +270,21 @@ def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
     assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_gaussian_starts_and_early_fusion_train_from_the_cli(tiny_data, tmp_path):
-    """The recipe's alternatives (model.hypotheses.distribution=gaussian, early fusion) run end to end: the
-    loss's two parts are logged and the bundle records how much of the cache was seen. The removed
-    point-matching loss and an unknown head are refused in one line, before any work."""
+def test_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
+    """MegaPose's Gaussian starts (model.hypotheses.distribution=gaussian) run end to end: the loss's two parts
+    are logged and the bundle records how much of the cache was seen. The removed options (point-matching
+    loss, validity channel, early fusion) and an unknown head are refused in one line, before any work."""
     out = tmp_path / "r"
-    run_cli("train", f"data={tiny_data}", f"out={out}", "model.fusion=early",
+    run_cli("train", f"data={tiny_data}", f"out={out}",
             "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4", *TINY)
     for part in ("trans", "rot"):
         assert len(_scalars(out, f"train/{part}")) == 4
     entry = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"]
-    assert entry.net["fusion"] == "early"
+    assert entry.inputs["crop_size"] == 64 and "fusion" not in entry.net
     distinct = entry.provenance["distinct_pairs_seen"]  # of the 4 steps x 4 rows drawn
     assert 0 < distinct <= 16 and entry.provenance["uses_per_pair"] == pytest.approx(16 / distinct)
-    for bad_key, says in (("model.loss.kind=points", "model.loss.kind"), ("model.head=mlp", "model.head")):
+    for bad_key, says in (("model.loss.kind=points", "model.loss.kind"), ("+model.validity=true", "model.validity"),
+                          ("+model.fusion=early", "model.fusion"), ("model.head=mlp", "model.head")):
         bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key, check=False)
         assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
         assert "cache" not in bad.stderr  # refused before any work
@@ -403,9 +405,13 @@ def test_the_shipped_bundles_training_config_still_builds_its_tasks():
     task, net, hyp = task_from_config(OmegaConf.create(entries["refiner"].provenance["config"]))
     assert task.kind == "refiner" and task.norm == "l2" and hyp.trans_scale_p == 1.0
     assert hyp.distribution == "uniform"  # what older bundles trained with
-    assert net == {"positions": "1d", **entries["refiner"].net}  # the constructors' default
+    # The bundle records in_channels 6 (RGB + xyz), now always the constructors' default.
+    def recorded(kind):
+        return {"positions": "1d", **{k: v for k, v in entries[kind].net.items() if k != "in_channels"}}
+
+    assert net == recorded("refiner") and entries["refiner"].net["in_channels"] == IN_CHANNELS
     task, net, _ = task_from_config(OmegaConf.create(entries["scorer"].provenance["config"]))
-    assert task.kind == "scorer" and net == {"positions": "1d", **entries["scorer"].net}
+    assert task.kind == "scorer" and net == recorded("scorer")
 
 
 def test_pairs_seen_counts_the_rows_the_steps_draw():

@@ -8,11 +8,9 @@ rot_normalizer_deg: 20.0
 trans_rep: image          # image: shift + log depth ratio (scale-invariant, RGB-only); radius: FoundationPose's
 crop_ratio: 1.2
 depth_input: false        # true: the observed crop's xyz comes from depth (the paper's "+ depth" rows)
-validity: false           # extra channel marking valid xyz pixels
 min_depth: 0.001
 heads: 4
 positions: 2d              # tokens' positional code: 2d (row, column) or 1d (FoundationPose's, over the token index)
-fusion: late               # late: crops joined at 1/4 resolution (FoundationPose); early: at the input (CosyPose, MegaPose)
 per_instance: 4           # training items rendered per object instance (cache.per_instance overrides)
 loss:                     # the regression head's: weighted L2/L1 on the update (the flow head's is per pixel)
   w_trans: 1.0

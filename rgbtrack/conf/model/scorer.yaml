@@ -2,11 +2,9 @@
 kind: scorer
 crop_ratio: 1.1
 depth_input: false
-validity: false
 min_depth: 0.1
 heads: 4
 positions: 2d              # tokens' positional code: 2d (row, column) or 1d (FoundationPose's, over the token index)
-fusion: late               # late: crops joined at 1/4 resolution (FoundationPose); early: at the input (CosyPose, MegaPose)
 per_instance: 1           # training items rendered per object instance (cache.per_instance overrides)
 margin: 0.1
 refiner: null             # bundle or run folder whose refiner refines grid hypotheses (hypotheses.source=grid)
