@@ -35,6 +35,8 @@ cache:
   min_visib: 0.3        # instances less visible than this are skipped
   val_fraction: 0.1     # scenes held out for validation
   val_instances: 64
+  refresh_every: 0      # steps between fresh caches (the same instances at new hypotheses), so that each pair is
+                        # seen about refresh_every * batch_size / items times; 0: one cache for the whole run
 
 augment:               # the observed crop only (rgbtrack/train/augment.py), in this order
   p_background: 0.5     # swap what is outside the object's visible mask (the cache's mask_B) for...
@@ -62,6 +64,7 @@ augment:               # the observed crop only (rgbtrack/train/augment.py), in 
   shot_noise: 0.05
   p_jpeg: 0.3           # JPEG artefacts (OpenCV's codec)
   jpeg_quality: [30, 95]
+  p_rendered_color: 0.0 # the rendered crop too: the colour jitter above (brightness ... gamma), its own draws
 
 hydra:
   run:

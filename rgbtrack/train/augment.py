@@ -1,9 +1,11 @@
 """Augmentation of observed crops, batched torch ops driven by one explicit generator (reproducible, resumable).
 
-The rendered crop is left alone: at inference it comes from the same renderer, only the camera image varies.
-What the training images lack is widened here, where it is cheap: other backgrounds than gen_data's procedural
-ones (real photographs, MegaPose-style background swap behind the object's visible mask), other cameras
-(white balance, gamma, defocus and motion blur, Gaussian and signal-dependent noise, JPEG) and occluders.
+The rendered crop gets only the colour jitter (``p_rendered_color``, its own draws): at inference it comes
+from the same renderer, but a rendered crop that never varies can serve the network as a lookup key for
+the pose instead of being compared with the observed one. What the training images lack is widened here,
+where it is cheap: other backgrounds than gen_data's procedural ones (real photographs, MegaPose-style
+background swap behind the object's visible mask), other cameras (white balance, gamma, defocus and motion
+blur, Gaussian and signal-dependent noise, JPEG) and occluders.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class AugmentSpec:
     shot_noise: float
     p_jpeg: float
     jpeg_quality: tuple[float, float]
+    p_rendered_color: float  # the rendered crop's colour jitter (augment_rendered)
 
     def __post_init__(self):
         for k, v in vars(self).items():
@@ -132,21 +135,11 @@ def _patches(out: torch.Tensor, spec: AugmentSpec, g: torch.Generator) -> torch.
     return out
 
 
-def augment_rgb(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator,
-                mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Background swap, occluding patches, colour (jitter, white balance, gamma), defocus and motion blur,
-    Gaussian and shot noise, JPEG: in that order, each on a random subset of the batch.
-
-    rgb: (N, 3, S, S) float in [0, 1] (CPU); mask: (N, S, S) bool, the object's visible pixels (no background
-    swap without it) -> (N, 3, S, S) in [0, 1]. Every random draw comes from ``g``, the same number of draws
-    whatever is picked, so a step's draws depend only on the generator's state. An op that picks no item
-    leaves the image as it is, bit for bit.
-    """
-    n = rgb.shape[0]
-    out = _swap_background(rgb.clone(), mask, spec, g)
-    out = _patches(out, spec, g)
-
-    # colour: brightness and white balance (one gain per channel), contrast, saturation; then gamma
+def color_jitter(out: torch.Tensor, spec: AugmentSpec, g: torch.Generator) -> torch.Tensor:
+    """Brightness and white balance (one gain per channel), contrast, saturation, then gamma, each on the
+    items picked with spec's p_color, p_white_balance and p_gamma: out (N, 3, S, S) float in [0, 1], changed
+    in place and returned. The number of draws from ``g`` does not depend on what is picked."""
+    n = out.shape[0]
     pick = torch.rand(n, generator=g) < spec.p_color
     b = _uniform(n, 1 - spec.brightness, 1 + spec.brightness, g)
     c = _uniform(n, 1 - spec.contrast, 1 + spec.contrast, g)
@@ -168,6 +161,24 @@ def augment_rgb(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator,
         out[sel] = ((x - grey) * ss + grey).clamp(0.0, 1.0)
     if gam.any():
         out[gam] = out[gam].clamp(0.0, 1.0) ** gamma[gam].view(-1, 1, 1, 1)
+    return out
+
+
+def augment_rgb(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Background swap, occluding patches, colour (jitter, white balance, gamma), defocus and motion blur,
+    Gaussian and shot noise, JPEG: in that order, each on a random subset of the batch.
+
+    rgb: (N, 3, S, S) float in [0, 1] (CPU); mask: (N, S, S) bool, the object's visible pixels (no background
+    swap without it) -> (N, 3, S, S) in [0, 1]. Every random draw comes from ``g``, the same number of draws
+    whatever is picked, so a step's draws depend only on the generator's state. An op that picks no item
+    leaves the image as it is, bit for bit.
+    """
+    n = rgb.shape[0]
+    out = _swap_background(rgb.clone(), mask, spec, g)
+    out = _patches(out, spec, g)
+    out = color_jitter(out, spec, g)
+
 
     # defocus (Gaussian) and motion blur
     blur = torch.rand(n, generator=g) < spec.p_blur
@@ -205,6 +216,17 @@ def augment_rgb(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator,
     for i in jpeg.nonzero()[:, 0].tolist():
         out[i] = jpeg_roundtrip(out[i], int(round(float(quality[i]))))
     return out
+
+
+def augment_rendered(rgb: torch.Tensor, spec: AugmentSpec, g: torch.Generator) -> torch.Tensor:
+    """The rendered crop's augmentation: ``color_jitter`` on the items picked with p_rendered_color.
+
+    rgb: (N, 3, S, S) float in [0, 1] -> (N, 3, S, S); draws as ``augment_rgb``'s (none when
+    p_rendered_color is 0, so that runs without it keep their draws)."""
+    if spec.p_rendered_color == 0:
+        return rgb
+    pick = torch.rand(rgb.shape[0], generator=g) < spec.p_rendered_color
+    return torch.where(pick.view(-1, 1, 1, 1), color_jitter(rgb.clone(), spec, g), rgb)
 
 
 def jpeg_roundtrip(img: torch.Tensor, quality: int) -> torch.Tensor:

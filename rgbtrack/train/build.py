@@ -26,6 +26,7 @@ from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, ini
 from rgbtrack.train.losses import LOSS_NORMS
 from rgbtrack.train.samples import (
     CACHE_DIR,
+    CacheGenerations,
     CacheSpec,
     HypothesisSpec,
     build_cache,
@@ -175,6 +176,8 @@ def segmenter_task(cfg: DictConfig, objects) -> tuple[SegmenterTask, dict]:
 def run_segmenter(cfg: DictConfig, hw: Hardware, loop: LoopSettings, augment: AugmentSpec, data: Path, ds,
                   objects) -> dict:
     """The segmenter's run: its frame caches (training and validation scenes), then the loop."""
+    if value(cfg.cache, "refresh_every", int):
+        raise ConfigError("cache.refresh_every: the segmenter's frames are not re-drawn (leave it 0)")
     task, net = segmenter_task(cfg, objects)
     train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
     lead = not dist.is_initialized() or dist.get_rank() == 0
@@ -230,8 +233,13 @@ def run(cfg: DictConfig) -> dict:
         build_cache(data, spec, progress=bool(cfg.progress), refiner=hyp_refiner)
     if dist.is_initialized():
         dist.barrier()  # the other processes read the cache the first one renders
-    cache = load_cache(cache_dir)
+    refresh = value(cfg.cache, "refresh_every", int)
+    generations = CacheGenerations(data, spec, refresh, bool(cfg.progress), hyp_refiner) if refresh else None
+    cache = load_cache(cache_dir) if generations is None else generations.at(0)
     cache_s = time.perf_counter() - t0
+    n_items, nbytes = len(cache["rgb_A"]), cache_nbytes(cache)
+    source = generations or cache
+    del cache  # a later generation replaces it in memory
     make = functools.partial(cache_renderer, spec, objects)  # for validation
 
     val = None
@@ -240,10 +248,11 @@ def run(cfg: DictConfig) -> dict:
                                   spec.min_visib)
         frames = load_val_frames(ds, val_inst, objects, value(cfg.cache, "val_instances", int))
         val = (frames, make) if frames else None
-        log.info("cache %s: %d items, %.2f GB, ready in %.1f s; %d validation instances", cache_dir.name,
-                 len(cache["rgb_A"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
-    prov = provenance(cfg, data, cache_dir, len(cache["rgb_A"]), train_scenes, val_scenes, objects)
-    trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
+        log.info("cache %s: %d items, %.2f GB, ready in %.1f s%s; %d validation instances", cache_dir.name,
+                 n_items, nbytes / 1e9, cache_s, f", a fresh one every {refresh} steps" if refresh else "",
+                 len(frames))
+    prov = provenance(cfg, data, cache_dir, n_items, train_scenes, val_scenes, objects)
+    trainer = Trainer(task, net, source, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
                       provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
     t1 = time.perf_counter()
     result = trainer.fit()

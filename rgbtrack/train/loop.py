@@ -27,6 +27,7 @@ from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bund
 from rgbtrack.models.info import count_parameters
 from rgbtrack.models.precision import autocast, resolve_precision
 from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.samples import CacheGenerations
 
 log = logging.getLogger(__name__)
 
@@ -92,15 +93,17 @@ def step_rows(n_items: int, batch: int, seed: int, step: int, rank: int, world: 
     return np.sort(rows[rank::world][:batch])
 
 
-def pairs_seen(n_items: int, batch: int, seed: int, steps: int, world: int) -> dict[str, float]:
-    """How much of the cache ``steps`` steps draw (all processes): distinct rows, and the mean number of
-    times each drawn row is seen (a pair seen many times is learnt by heart, not from); batch: cache rows per
-    step and process."""
-    seen = np.zeros(n_items, bool)
+def pairs_seen(n_items: int, batch: int, seed: int, steps: int, world: int,
+               refresh_every: int = 0) -> dict[str, float]:
+    """How much of the cache ``steps`` steps draw (all processes): distinct rows (a row of each cache
+    generation counted apart, ``CacheGenerations``), and the mean number of times each drawn row is seen (a
+    pair seen many times is learnt by heart, not from); batch: cache rows per step and process."""
+    generations = steps // refresh_every + 1 if refresh_every else 1
+    seen = np.zeros((generations, n_items), bool)
     drawn = 0
     for step in range(steps):
         n = batch * world
-        seen[step_rows(n_items, n, seed, step, 0, 1)] = True  # every process's rows of the step
+        seen[step // refresh_every if refresh_every else 0, step_rows(n_items, n, seed, step, 0, 1)] = True
         drawn += n
     distinct = int(seen.sum())
     return {"distinct_pairs_seen": distinct, "uses_per_pair": drawn / max(distinct, 1)}
@@ -112,7 +115,7 @@ class Trainer:
     Args:
         task: RefinerTask or ScorerTask.
         net: constructor arguments of the network.
-        cache: the training cache (see samples.load_cache).
+        cache: the training cache (see samples.load_cache), or the CacheGenerations that give each step's.
         run_dir: checkpoints/, tb/ and bundle.pt go here.
         val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
@@ -120,10 +123,13 @@ class Trainer:
         hooks: more ``Hook``s, run after ``default_hooks``.
     """
 
-    def __init__(self, task, net: dict, cache: dict[str, np.ndarray], run_dir: Path, loop: LoopSettings,
+    def __init__(self, task, net: dict, cache: dict[str, np.ndarray] | CacheGenerations, run_dir: Path,
+                 loop: LoopSettings,
                  hw: Hardware, augment: AugmentSpec | None, seed: int, val=None, provenance: dict | None = None,
                  progress: bool = True, init: str | Path | None = None, hooks: list[Hook] | None = None):
-        self.task, self.net_args, self.cache, self.init = task, dict(net), cache, init
+        self.task, self.net_args, self.init = task, dict(net), init
+        self.generations = cache if isinstance(cache, CacheGenerations) else None
+        self._cache = None if self.generations else cache
         self.hooks = list(hooks or [])
         self.run_dir, self.loop, self.hw, self.augment, self.seed = Path(run_dir), loop, hw, augment, seed
         self.val, self.provenance, self.progress = val, dict(provenance or {}), progress
@@ -221,11 +227,22 @@ class Trainer:
     def _autocast(self):
         return autocast(self.hw.precision, self.device)
 
+    def cache_at(self, step: int) -> dict[str, np.ndarray]:
+        """The cache ``step`` draws from (its generation's, with CacheGenerations)."""
+        return self.generations.at(step) if self.generations else self._cache
+
+    @property
+    def cache(self) -> dict[str, np.ndarray]:
+        """The cache of the current step (of the last one once the run is done: no generation is rendered
+        only to be counted)."""
+        return self.cache_at(min(self.step, self.loop.max_steps - 1))
+
     def batch_at(self, step: int):
         """This process's batch of ``step``: seeded rows of the cache, augmented with seeded draws."""
-        rows = step_rows(self.task.n_items(self.cache), self.items_per_step, self.seed, step, self.rank, self.world)
+        cache = self.cache_at(step)
+        rows = step_rows(self.task.n_items(cache), self.items_per_step, self.seed, step, self.rank, self.world)
         g = _step_generator(self.seed, step, self.rank)
-        return self.task.make_batch(self.cache, rows, self.augment, g, self.device)
+        return self.task.make_batch(cache, rows, self.augment, g, self.device)
 
     def optimize(self, batch) -> dict[str, float]:
         """One forward, backward and optimiser step on a batch already in memory."""
@@ -322,7 +339,9 @@ class Trainer:
         state = (torch.load(best_path, map_location="cpu", weights_only=True)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
-                **pairs_seen(self.task.n_items(self.cache), self.items_per_step, self.seed, self.step, self.world),
+                **pairs_seen(self.task.n_items(self.cache), self.items_per_step, self.seed, self.step, self.world,
+                             self.generations.refresh_every if self.generations else 0),
+                **(self.generations.stats() if self.generations else {}),
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
                            provenance=_plain(prov))

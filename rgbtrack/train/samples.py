@@ -1,20 +1,23 @@
 """Training samples from a gen_data BOP folder: object instances, pose hypotheses and the pre-rendered crop cache.
 
 On two cores there is no spare core to render while the network trains, so the crop pairs are rendered
-once into a cache (chunks written atomically, an interrupted build resumes) and training only reads
-them and augments the observed crops.
+into a cache (chunks written atomically, an interrupted build resumes) and training only reads them and
+augments the observed crops. ``CacheGenerations`` renders a fresh cache (the same instances at new
+hypotheses) every few hundred steps, so that a pair is seen about once instead of many times.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from tqdm import tqdm
 
 from rgbtrack.data.bop import BopDataset, BopFormatError
@@ -226,10 +229,17 @@ class CacheSpec:
     chunk_instances: int = 256
     meshes: str = ""  # ObjectSet.fingerprint() of the meshes the crops are rendered from
     refiner: str = ""  # weights_digest of the refiner that refines grid hypotheses (source grid)
+    generation: int = 0  # CacheGenerations' index: the same instances at newly drawn hypotheses
 
     def key(self) -> str:
-        blob = json.dumps({"v": CACHE_VERSION, **asdict(self)}, sort_keys=True).encode()
+        d = asdict(self)
+        if not d["generation"]:  # generation 0 keeps the key it had before generations existed
+            del d["generation"]
+        blob = json.dumps({"v": CACHE_VERSION, **d}, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def chunk_seed(self, chunk: int) -> list[int]:
+        return [self.seed, chunk] + ([self.generation] if self.generation else [])
 
 
 def crop_mask(mask: np.ndarray, K: np.ndarray, T_cam_obj: np.ndarray, radius: float, crop_ratio: float,
@@ -328,7 +338,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
     todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
     bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc="cache", unit="inst", disable=not progress)
     for c in todo:
-        rng = np.random.default_rng([spec.seed, c])
+        rng = np.random.default_rng(spec.chunk_seed(c))
         items = []
         for inst in chunks[c]:
             frame = ds.read_frame(inst.scene_id, inst.im_id)
@@ -342,6 +352,60 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
                                   "items": len(instances) * spec.per_instance, "data": str(data_dir),
                                   "build_seconds": round(time.perf_counter() - t0, 1)})
     return out
+
+
+class CacheGenerations:
+    """The cache each training step draws from: generation ``step // refresh_every`` of ``spec`` (0: the
+    first cache, for the whole run when refresh_every is 0). A generation is rendered when a step first
+    needs it, by the lead process of a distributed run while the others wait, and deterministically from its
+    spec, so a resumed run rebuilds the same one. Only generation 0 and the current one stay on disk.
+
+    refiner: as ``build_cache``'s. The counters (rendered items, seconds) are what a run reports as renders
+    per second beside its step time."""
+
+    def __init__(self, data_dir: Path, spec: CacheSpec, refresh_every: int = 0, progress: bool = True,
+                 refiner=None):
+        if refresh_every < 0:
+            raise ValueError(f"cache.refresh_every must be >= 0, got {refresh_every}")
+        self.data_dir, self.spec, self.refresh_every = Path(data_dir), spec, int(refresh_every)
+        self.progress, self.refiner = progress, refiner
+        self.lead = not dist.is_initialized() or dist.get_rank() == 0
+        self._generation, self._cache = -1, None
+        self.rendered_items, self.render_seconds = 0, 0.0
+
+    def generation(self, step: int) -> int:
+        return step // self.refresh_every if self.refresh_every else 0
+
+    def path(self, generation: int) -> Path:
+        return self.data_dir / CACHE_DIR / replace(self.spec, generation=generation).key()
+
+    def at(self, step: int) -> dict[str, np.ndarray]:
+        """The cache of ``step``'s generation (loaded once per generation)."""
+        g = self.generation(step)
+        if g != self._generation:
+            self._cache = None  # one generation in memory at a time
+            spec = replace(self.spec, generation=g)
+            built = (self.path(g) / "meta.json").is_file()
+            t0 = time.perf_counter()
+            if self.lead:
+                build_cache(self.data_dir, spec, self.progress, self.refiner)
+            if dist.is_initialized():
+                dist.barrier()  # the other processes read the generation the lead renders
+            if not built:
+                self.rendered_items += int(json.loads((self.path(g) / "meta.json").read_text())["items"])
+                self.render_seconds += time.perf_counter() - t0
+            self._cache = load_cache(self.path(g))
+            old = self._generation
+            if self.lead and old >= 1 and old != g:
+                shutil.rmtree(self.path(old), ignore_errors=True)  # rebuilt from its spec if ever needed again
+            self._generation = g
+        return self._cache
+
+    def stats(self) -> dict[str, float]:
+        """What the run rendered while training (generations after the first cache)."""
+        rate = self.rendered_items / self.render_seconds if self.render_seconds else 0.0
+        return {"refresh_every": self.refresh_every, "rendered_while_training": self.rendered_items,
+                "render_seconds": round(self.render_seconds, 1), "renders_per_second": round(rate, 1)}
 
 
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:

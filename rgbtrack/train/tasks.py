@@ -17,7 +17,7 @@ from rgbtrack.geometry.pose_error import adds
 from rgbtrack.models.inputs import IN_CHANNELS, pair_inputs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.refiner import FlowOutput, RefineOutput, decoded_rotation, refine_targets
-from rgbtrack.train.augment import AugmentSpec, augment_rgb
+from rgbtrack.train.augment import AugmentSpec, augment_rendered, augment_rgb
 from rgbtrack.train.losses import flow_loss, flow_targets, pairwise_hinge, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
 from rgbtrack.train.samples import HypothesisSpec, Instance, grid_hypotheses, sample_hypotheses
@@ -43,20 +43,22 @@ class PairBatch:
 def make_batch(cache: dict[str, np.ndarray], idx: np.ndarray, inputs: dict, augment: AugmentSpec | None,
                g: torch.Generator, device: torch.device) -> PairBatch:
     """Cache rows ``idx`` -> network inputs; the observed crops are augmented with draws from ``g`` (their
-    backgrounds swapped behind the cache's mask_B, when it has one)."""
+    backgrounds swapped behind the cache's mask_B, when it has one), then the rendered ones."""
     L = cache["rgb_A"].shape[1]
 
     def rows(key: str) -> torch.Tensor:
         a = cache[key][idx]
         return torch.from_numpy(np.ascontiguousarray(a.reshape(len(idx) * L, *a.shape[2:])))
 
+    rgb_A = rows("rgb_A").permute(0, 3, 1, 2).float() / 255.0
     rgb_B = rows("rgb_B").permute(0, 3, 1, 2).float() / 255.0
     if augment is not None:
         rgb_B = augment_rgb(rgb_B, augment, g, rows("mask_B") if "mask_B" in cache else None)
+        rgb_A = augment_rendered(rgb_A, augment, g)
     T_hyp = rows("T_hyp")
     radius = torch.from_numpy(np.repeat(cache["radius"][idx], L)).float()
     A, B = pair_inputs(
-        rows("rgb_A"), rows("depth_A").float(), rgb_B, rows("depth_B").float() if inputs["depth_input"] else None,
+        rgb_A, rows("depth_A").float(), rgb_B, rows("depth_B").float() if inputs["depth_input"] else None,
         rows("K_crop"), T_hyp[:, :3, 3], radius, min_depth=inputs["min_depth"],
     )
     return PairBatch(

@@ -16,7 +16,7 @@ from rgbtrack.data.objects import load_dataset_objects, models_info_from_mesh
 from rgbtrack.errors import ConfigError
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.render import make_renderer
-from rgbtrack.train.augment import AugmentSpec, augment_rgb, background_banks
+from rgbtrack.train.augment import AugmentSpec, augment_rendered, augment_rgb, background_banks
 from rgbtrack.train.samples import FIELDS, CacheSpec, HypothesisSpec, Instance, render_item
 from rgbtrack.train.tasks import make_batch
 
@@ -44,7 +44,8 @@ def _g(seed=0):
 
 def test_the_yaml_defaults_build_and_bad_values_are_refused():
     spec = build(AugmentSpec, conf_defaults("train.yaml", "augment"), where="augment")
-    assert all(0 < getattr(spec, k) < 1 for k in P_KEYS) and spec.background_dir is None
+    assert all(0 < getattr(spec, k) < 1 for k in P_KEYS if k != "p_rendered_color") and spec.background_dir is None
+    assert 0 <= spec.p_rendered_color < 1
     with pytest.raises(ConfigError, match=r"^augment: motion_kernel must be odd"):
         _spec(motion_kernel=[4, 9])
     with pytest.raises(ConfigError, match=r"^augment: p_jpeg must be in \[0, 1\]"):
@@ -64,6 +65,16 @@ def test_each_new_op_changes_the_image_at_p1_and_not_at_p0(key):
     assert (on - rgb).abs().amax((1, 2, 3)).min() > 1e-3, f"{key}=1 left an image as it was"
     off = augment_rgb(rgb, _spec(**{key: 0.0}), _g(), mask)
     np.testing.assert_array_equal(off.numpy(), rgb.numpy())
+
+
+def test_the_rendered_crop_gets_the_colour_jitter_only_when_asked():
+    rgb, _ = _images()
+    g = _g()
+    assert augment_rendered(rgb, _spec(p_color=1.0), g) is rgb  # p_rendered_color 0: untouched, no draws
+    assert torch.equal(g.get_state(), _g().get_state())
+    on = augment_rendered(rgb, _spec(p_color=1.0, p_rendered_color=1.0), _g())
+    assert on.shape == rgb.shape and 0.0 <= on.min() and on.max() <= 1.0
+    assert (on - rgb).abs().amax((1, 2, 3)).min() > 1e-3
 
 
 def test_background_swap_changes_only_what_is_outside_the_mask():
@@ -158,3 +169,10 @@ def test_the_cache_holds_the_visible_mask_cut_like_the_observed_crop(occluded_bo
     inside = torch.from_numpy(m)[:, None].expand_as(plain)
     torch.testing.assert_close(swapped[inside], plain[inside], rtol=0, atol=0)
     assert (swapped != plain).any(1)[~torch.from_numpy(m)].float().mean() > 0.9
+
+    # the rendered crop's jitter changes A and leaves B's draws as they were
+    both = make_batch(*args, _spec(p_background=1.0, p_color=1.0, p_rendered_color=1.0), _g(), torch.device("cpu"))
+    only_B = make_batch(*args, _spec(p_background=1.0, p_color=1.0), _g(), torch.device("cpu"))
+    torch.testing.assert_close(both.B, only_B.B, rtol=0, atol=0)
+    assert (both.A[:, :3] - only_B.A[:, :3]).abs().max() > 1e-3
+    torch.testing.assert_close(both.A[:, 3:], only_B.A[:, 3:], rtol=0, atol=0)  # the xyz is not jittered

@@ -395,6 +395,33 @@ def test_auto_precision_uses_bf16_only_on_avx512_cpus(monkeypatch, capability, e
         resolve_precision("half", "cpu", key="trainer.precision")
 
 
+def test_fresh_caches_every_few_steps_render_new_pairs_of_the_same_instances(tiny_data, tmp_path):
+    """cache.refresh_every=2 over 5 steps draws from generations 0, 1 and 2: each a new cache of the same
+    instances at new hypotheses, counted apart in the distinct pairs, with the renders reported; only the
+    first cache and the current one stay on disk."""
+    out = tmp_path / "r"
+    run_cli("train", f"data={tiny_data}", f"out={out}", "cache.refresh_every=2", "train.max_steps=5",
+            "train.batch_size=4", *TINY)
+    prov = load_bundle(out / "bundle.pt", require=("refiner",))["refiner"].provenance
+    specs = {m.parent: json.loads(m.read_text())["spec"] for m in (tiny_data / "rgbtrack_cache").glob("*/meta.json")}
+    third = [d for d, sp in specs.items() if sp.get("generation") == 2]
+    assert len(third) == 1 and not [d for d, sp in specs.items() if sp.get("generation") == 1]  # 1 was deleted
+    base = {k: v for k, v in specs[third[0]].items() if k != "generation"}
+    first = [d for d, sp in specs.items() if {**sp, "generation": None} == {**base, "generation": None}
+             and not sp.get("generation")]
+    assert len(first) == 1, specs  # generation 0, the cache a run without refresh uses, stays
+    items = prov["cache_items"]
+    assert prov["rendered_while_training"] == 2 * items and prov["renders_per_second"] > 0
+    assert prov["refresh_every"] == 2 and 8 < prov["distinct_pairs_seen"] <= 20  # 5 steps x 4 rows
+    first, third = load_cache(first[0]), load_cache(third[0])
+    np.testing.assert_array_equal(first["ids"], third["ids"])  # the same instances...
+    np.testing.assert_array_equal(first["T_gt"], third["T_gt"])
+    assert not np.allclose(first["T_hyp"], third["T_hyp"])  # ...at other hypotheses
+    bad = run_cli("train", "model=segmenter", f"data={tiny_data}", f"out={tmp_path / 's'}", "cache.refresh_every=2",
+                  check=False)
+    assert bad.returncode != 0 and "cache.refresh_every" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_the_shipped_bundles_training_config_still_builds_its_tasks():
     # train_results.py and resumed runs rebuild tasks from a bundle's saved config, written by older code
     from omegaconf import OmegaConf
