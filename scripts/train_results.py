@@ -12,7 +12,9 @@ distribution, so that bundles trained otherwise compare on the same start.
 The trained refiner's results are also given in quartiles of the true distance. contour=1 adds the contour
 step (rgbtrack.infer.contour, conf/track.yaml's settings) alone from the same starts, its colours read from the
 start's silhouette or from the visible mask, and after the trained refiner's last iteration (one row each: its
-"iteration 1" is the whole step).
+"iteration 1" is the whole step). features=1 adds the feature step (rgbtrack.infer.features: SIFT matches
+between the rendered and the observed crop, RANSAC PnP) alone and after the trained refiner, then the
+contour step.
 Scorer groups: how often the top of a group of hypotheses drawn as in training is the positive.
 Scorer on the grid: for each held-out instance, the 252 grid rotations at a translation guess (the visible mask's box
 centre back-projected at the depth registration estimates with that scorer, or with grid_depth=true at the true
@@ -22,7 +24,7 @@ depth) are refined, then scored; the top pick is right when within 15 deg of gro
     python scripts/train_results.py bundle=runs/box.pt data=data/box [n_refine=100] [n_score=40]
         [iterations=3] [register_iterations=2] [grid_depth=registered|true] [n_heldout=200] [heldout=DIR]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [start=bundle|gaussian|uniform]
-        [contour=0|1] [out=FILE.json]
+        [contour=0|1] [features=0|1] [out=FILE.json]
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.contour import ContourRefiner, ContourSettings, build_contour_model
 from rgbtrack.infer.estimator import Observation, PoseEstimator
+from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.register import Registrar
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
@@ -67,7 +70,8 @@ from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, po
 def _args(argv: list[str]) -> dict:
     args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
             "grid_depth": "registered", "out": "", "start": "bundle",
-            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0"}
+            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0",
+            "features": "0"}
     for a in argv:
         k, _, v = a.partition("=")
         args[k] = v
@@ -141,6 +145,13 @@ def contour_poses(frames: list[ValFrame], starts: np.ndarray, renderer, colours:
     return out
 
 
+def feature_poses(frames: list[ValFrame], starts: np.ndarray, renderer) -> np.ndarray:
+    """Poses (N, 4, 4) after the feature step (rgbtrack.infer.features' defaults) from starts (N, 4, 4)."""
+    step = FeatureRefiner(renderer)
+    return np.stack([step.refine(f.rgb, f.K, f.mesh_id, f.radius, T).T_cam_obj
+                     for f, T in zip(frames, starts, strict=True)])
+
+
 def by_distance(poses: np.ndarray, errs: np.ndarray, frames, n_bins: int = 4) -> list[dict]:
     """The trained refiner's results in bins of the true distance (quantiles): poses (k+1, N, 4, 4) from
     RefinerTask.refine_poses, errs (k+1, N, 3) their pose_error_table. The depth error is also given
@@ -178,19 +189,36 @@ def evaluate_set(data: Path, scenes: list[int] | None, nets: dict, entries: dict
     frames = load_val_frames(ds, inst, objects, int(args["n_refine"]))
     if not frames:
         raise RgbtrackError(f"{data}: no instance of the trained objects visible enough (min_visib) in its scenes")
-    poses = {k: ref_task.refine_poses(m, frames, renderer, seed, "cpu") for k, m in nets["refiner"].items()}
+    poses, ms = {}, {}
+    for k, m in nets["refiner"].items():
+        t0 = time.perf_counter()
+        poses[k] = ref_task.refine_poses(m, frames, renderer, seed, "cpu")
+        ms[k] = (time.perf_counter() - t0) * 1000.0 / len(frames) / max(1, len(poses[k]) - 1)
     if args["contour"] == "1":  # the contour step alone from the same starts, and after the trained refiner
         start = poses["trained"][0]
         for colours in ("pose", "mask"):
             t0 = time.perf_counter()
             alone = contour_poses(frames, start, renderer, colours)
-            ms = (time.perf_counter() - t0) * 1000.0 / len(frames)
-            poses[f"contour alone ({colours} colours, {ms:.0f} ms)"] = np.stack([start, alone])
+            name = f"contour alone ({colours} colours)"
+            ms[name] = (time.perf_counter() - t0) * 1000.0 / len(frames)
+            poses[name] = np.stack([start, alone])
         poses["trained + contour (pose colours)"] = np.stack(
             [start, contour_poses(frames, poses["trained"][-1], renderer, "pose")])
+    if args["features"] == "1":  # the feature step alone, and after the trained refiner (then the contour step)
+        start = poses["trained"][0]
+        t0 = time.perf_counter()
+        alone = feature_poses(frames, start, renderer)
+        ms["features alone"] = (time.perf_counter() - t0) * 1000.0 / len(frames)
+        poses["features alone"] = np.stack([start, alone])
+        after = feature_poses(frames, poses["trained"][-1], renderer)
+        poses["trained + features"] = np.stack([start, after])
+        poses["trained + features + contour (pose colours)"] = np.stack(
+            [start, contour_poses(frames, after, renderer, "pose")])
     errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
     result = {"data": str(data), "scenes": len(scenes), "cases": len(frames),
               "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
+              # a network's: per pair and iteration (crops, forward, solve); a step's: per pair, the whole step
+              "refiner_ms_per_pair": {k: round(v, 1) for k, v in ms.items()},
               "refiner_by_distance": by_distance(poses["trained"], errs["trained"], frames),
               "scorer_groups": {k: sco_task.validate(m, frames, renderer, seed, "cpu")
                                 for k, m in nets["scorer"].items()}}
@@ -279,7 +307,7 @@ def main(argv: list[str]) -> None:
               f"(untrained {ref['untrained']['adds_ratio']:.1%}); scorer picks the positive of a group: "
               f"{g['trained']['top1_within_deg']:.0%} (untrained {g['untrained']['top1_within_deg']:.0%})")
         for name, v in ref.items():
-            if "contour" in name:
+            if "contour" in name or "features" in name:
                 print(f"  {name}: ADD-S {v['adds_ratio']:.1%} of the start; rotation {v['rot_deg/iter0']:.1f} -> "
                       f"{v['rot_deg/iter1']:.1f} deg, translation {v['trans_mm/iter0']:.1f} -> "
                       f"{v['trans_mm/iter1']:.1f} mm")

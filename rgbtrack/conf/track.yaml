@@ -92,6 +92,16 @@ contour:            # rgbtrack.infer.contour.ContourRefiner: the contour step, n
   rate: 0.2         # a frame's histograms against the sequence's
   hist_every: 2     # without a confident 2D mask, re-read them at the current pose every N iterations
   backtrack: 3      # halvings of a step that raises the energy before it is dropped
+features:           # rgbtrack.infer.features.FeatureRefiner: SIFT matches of the rendered and observed crop, PnP
+  use: true         # before the contour step: on the registered pose, every tracked frame and the recovered pose
+  crop_size: 256    # px, the crops the features are found in
+  crop_ratio: 1.0   # the crop spans the object's radius times this around its centre
+  ratio: 0.8        # Lowe's ratio test
+  reproj_px: 3.0    # RANSAC inlier threshold, crop px
+  min_inliers: 12   # fewer leave the pose as it was
+  max_rot_deg: 25.0 # a solve that turns the pose further ...
+  max_shift: 1.0    # ... or moves it further than this many object radii is refused
+  iterations: 2     # render-and-match rounds
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
   kind: auto        # auto: learned where the bundle holds a segmenter, else color | learned | color | sam2 | xmem
   learned:          # the learned tracker (LearnedMaskTracker)

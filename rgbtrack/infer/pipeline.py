@@ -22,6 +22,7 @@ from rgbtrack.data.objects import load_object
 from rgbtrack.errors import ConfigError, RgbtrackError
 from rgbtrack.infer.contour import ContourRefiner, ContourSettings
 from rgbtrack.infer.estimator import Observation, PoseEstimator
+from rgbtrack.infer.features import FeatureRefiner, FeatureSettings
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import make_mask_tracker
 from rgbtrack.infer.overlay import draw_pose
@@ -90,10 +91,12 @@ def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mo
     c = ContourSettings.from_config(cfg.contour)
     if c.use:
         contour, contour_model = ContourRefiner(c), estimator.contour_model(obj, c.views, c.points)
+    f = FeatureSettings.from_config(cfg.features)
     return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
                    mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
                    thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings,
-                   contour=contour, contour_model=contour_model)
+                   contour=contour, contour_model=contour_model,
+                   features=FeatureRefiner(estimator.renderer, f) if f.use else None)
 
 
 def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:

@@ -26,6 +26,7 @@ from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle
 from rgbtrack.infer.contour import ColorHistograms, ContourModel, ContourRefiner
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
+from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import MaskTracker
 from rgbtrack.infer.register import Registrar
@@ -146,16 +147,17 @@ class Tracker:
         kalman: the filter; thresholds: the loss tests.
         contour, contour_model: the contour step (``rgbtrack.infer.contour``) and the object's viewpoint
             model, run after the refiner on the registered, tracked and recovered poses; None: off.
+        features: the feature step (``rgbtrack.infer.features``), run there before the contour step; None: off.
     """
 
     def __init__(self, estimator: PoseEstimator, obj: int, K: np.ndarray, image_size: tuple[int, int],
                  registrar: Registrar | None = None, mask_tracker: MaskTracker | None = None,
                  kalman: PoseKalman | None = None, thresholds: LossThresholds | None = None,
                  settings: TrackSettings | None = None, contour: ContourRefiner | None = None,
-                 contour_model: ContourModel | None = None):
+                 contour_model: ContourModel | None = None, features: FeatureRefiner | None = None):
         if (contour is None) != (contour_model is None):
             raise ValueError("the contour step needs its refiner and the object's contour model")
-        self.contour, self.contour_model = contour, contour_model
+        self.contour, self.contour_model, self.features = contour, contour_model, features
         self.est = estimator
         self.obj = obj
         self.model: ObjectModel = estimator.objects[obj]
@@ -204,8 +206,8 @@ class Tracker:
         reg = self.registrar(obs, self.obj)
         t = timer("register", t0)
         self._histograms = None
-        self.T = self.contour_step(obs, reg.T_cam_obj, obs.mask)
-        t = timer("contour", t) if self.contour is not None else t
+        self.T = self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer)
+        t = time.perf_counter()
         self.kf.reset(self.T)
         self.sm.reset()
         self._area_ref = None
@@ -274,13 +276,23 @@ class Tracker:
             start = T_pred if self.settings.start == "prediction" else self.T
         return start, T_pred, pred_centre, ms
 
-    def contour_step(self, obs: Observation, T: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
-        """Pose T (4, 4) after the contour step (T itself when it is off). Its colour histograms read ``mask``
-        (the 2D tracker's, when confident) or else T's silhouette, and are kept for the next frame."""
+    def geometric_steps(self, obs: Observation, T: np.ndarray, mask: np.ndarray | None,
+                        timer: _Timer | None = None) -> np.ndarray:
+        """Pose T (4, 4) after the steps that need no training, each when it is on: the feature step, then the
+        contour step. The contour step's colour histograms read ``mask`` (the 2D tracker's, when confident) or
+        else the pose's silhouette, and are kept for the next frame. timer: gets "features" and "contour"."""
+        if self.features is not None:
+            t = time.perf_counter()
+            T = self.features.refine(obs.rgb, obs.K, self.obj, self.model.radius, T).T_cam_obj
+            if timer is not None:
+                timer("features", t)
         if self.contour is None:
             return T
+        t = time.perf_counter()
         res = self.contour.refine(obs.rgb, obs.K, self.contour_model, T, self._histograms, mask)
         self._histograms = res.histograms
+        if timer is not None:
+            timer("contour", t)
         return res.T_cam_obj
 
     def _sure_mask(self) -> np.ndarray | None:
@@ -406,7 +418,7 @@ class Tracker:
                 timer("networks", t)
         elif state == TrackState.RECOVERING:
             T_rec, score = self.recover(obs, T_pred, ms)
-            T_rec = self.contour_step(obs, T_rec, self._sure_mask())
+            T_rec = self.geometric_steps(obs, T_rec, self._sure_mask())
             check = self._check(obs, T_rec, ms, None)
             judged = T_rec
             state = self.sm.after_recovery(check)
@@ -501,9 +513,6 @@ def track_all(trackers: list[Tracker], rgb: np.ndarray, depth: np.ndarray | None
         if start is not None:
             T_ref = next(refined)[0]
             timer.times["networks"] = timer.times.get("networks", 0.0) + dt
-            if tr.contour is not None:
-                t = time.perf_counter()
-                T_ref = tr.contour_step(obs, T_ref, tr._sure_mask())
-                timer("contour", t)
+            T_ref = tr.geometric_steps(obs, T_ref, tr._sure_mask(), timer)
         results.append(tr._finish(obs, T_ref, T_pred, pred_centre, ms, timer))
     return results

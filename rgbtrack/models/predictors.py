@@ -74,12 +74,13 @@ class _CropNet:
 
 
 def pose_from_flow(out: FlowOutput, A: torch.Tensor, T: np.ndarray, radius: torch.Tensor, K_crop: np.ndarray,
-                   min_conf: float = 0.5, min_points: int = 6) -> np.ndarray:
+                   min_conf: float = 0.9, min_points: int = 6) -> np.ndarray:
     """The poses (N, 4, 4) float64 that the flow head's correspondences give: each rendered pixel of A (its
     normalised xyz, channels 3:6) whose confidence is at least ``min_conf``, as an object point of the
     hypothesis T (N, 4, 4), matched to where its flow lands in the observed crop; weighted by its confidence
     in a robust Gauss-Newton solve in the crop's K_crop (N, 3, 3) (``pose_gauss_newton``). A hypothesis with
-    fewer than ``min_points`` matches stays. radius: (N,) metres."""
+    fewer than ``min_points`` matches stays. radius: (N,) metres. min_conf 0.9 measured best of 0.5-0.95
+    (docs/results.md#the-flow-head): the less confident matches of a large first step pull it astray."""
     S = A.shape[-1]
     grid = map_grid(S, FLOW_STRIDE).numpy().reshape(2, -1).T  # (h w, 2)
     xyz = subsample(A[:, 3:6].float(), FLOW_STRIDE).cpu().numpy()

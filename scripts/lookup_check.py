@@ -1,0 +1,72 @@
+"""Does the refiner compare the two crops, or look the answer up from the rendered crop alone?
+
+Two runs of the same network, seed and steps on the same training cache: one on the observed crops, one
+whose observed crops are replaced by uniform noise (so only the rendered crop carries information). If the
+noise run's training loss reaches the real run's, the network learnt a lookup from the rendered crop (the
+hypothesis pose) to the answer, not a comparison. Both runs use the config's augmentation of the rendered
+crop and none of the observed one (noise needs none). Prints each run's loss over the last 10 % of the
+steps and their ratio (noise / real; well above 1: the observed crop is used).
+
+    python scripts/lookup_check.py data=data/box [steps=300] [any train override, e.g. model.head=flow]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from rgbtrack.cli import compose
+from rgbtrack.config import build, value
+from rgbtrack.data.objects import load_dataset_objects
+from rgbtrack.errors import main_guard
+from rgbtrack.train.augment import AugmentSpec
+from rgbtrack.train.build import cache_spec, task_from_config
+from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
+from rgbtrack.train.samples import build_cache, check_data_dir, load_cache, split_scenes
+
+
+def _losses(task, net, cache, cfg, steps: int, augment) -> np.ndarray:
+    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer", distributed=False))
+    loop = build(LoopSettings, cfg.train, where="train", max_steps=steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(task, net, cache, Path(tmp), loop, hw, augment, value(cfg, "seed", int), progress=False)
+        return np.array([trainer.train_step()["loss"] for _ in range(steps)])
+
+
+def main(argv: list[str]) -> None:
+    steps = 300
+    overrides = []
+    for a in argv:
+        if a.startswith("steps="):
+            steps = int(a.split("=", 1)[1])
+        else:
+            overrides.append(a)
+    cfg = compose("train", overrides)
+    data = Path(cfg.data)
+    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), value(cfg.cache, "val_fraction", float))
+    objects = load_dataset_objects(data)
+    task, net, hyp = task_from_config(cfg, objects)
+    cache = load_cache(build_cache(data, cache_spec(cfg, task, hyp, train_scenes, objects), progress=False))
+    # the rendered crop's jitter only: every observed-crop op off
+    spec = build(AugmentSpec, cfg.augment, where="augment")
+    rendered_only = dataclasses.replace(spec, **{f.name: 0.0 for f in dataclasses.fields(spec)
+                                                 if f.name.startswith("p_") and f.name != "p_rendered_color"})
+    real = _losses(task, net, cache, cfg, steps, rendered_only)
+    rng = np.random.default_rng(0)
+    noise = {**cache, "rgb_B": rng.integers(0, 256, size=cache["rgb_B"].shape, dtype=np.uint8)}
+    looked_up = _losses(task, net, noise, cfg, steps, rendered_only)
+    tail = max(1, steps // 10)
+    a, b = real[-tail:].mean(), looked_up[-tail:].mean()
+    print(f"{task.kind} ({net.get('head', 'regression')} head), {steps} steps on {len(cache['rgb_A'])} cache items: "
+          f"loss at the start {real[:tail].mean():.4f} / {looked_up[:tail].mean():.4f}, over the last {tail} steps "
+          f"{a:.4f} on the observed crops, {b:.4f} on noise")
+    print(f"ratio {b / a:.3f}")
+
+
+if __name__ == "__main__":
+    with main_guard("lookup_check"):
+        main(sys.argv[1:])
