@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rgbtrack.cli import compose
+from rgbtrack.cli import compose, split_keys
 from rgbtrack.config import build, value
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.train.augment import AugmentSpec
-from rgbtrack.train.build import cache_spec, task_from_config
+from rgbtrack.train.build import pair_setup
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed, pairs_seen
 from rgbtrack.train.samples import (
     CacheSpec,
@@ -37,7 +37,6 @@ from rgbtrack.train.samples import (
     list_instances,
     load_cache,
     render_item,
-    split_scenes,
 )
 from rgbtrack.train.tasks import make_batch
 
@@ -70,19 +69,12 @@ def _live_step_seconds(trainer: Trainer, data: Path, spec: CacheSpec, steps: int
 
 
 def main(argv: list[str]) -> None:
-    steps = 30
-    overrides = []
-    for a in argv:
-        if a.startswith("steps="):
-            steps = int(a.split("=", 1)[1])
-        else:
-            overrides.append(a)
+    args, overrides = split_keys(argv, {"steps": "30"})
+    steps = int(args["steps"])
     cfg = compose("train", overrides)
     data = Path(cfg.data)
-    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), value(cfg.cache, "val_fraction", float))
     objects = load_dataset_objects(data)
-    task, net, hyp = task_from_config(cfg, objects)
-    spec = cache_spec(cfg, task, hyp, train_scenes, objects)
+    task, net, _, _, _, spec = pair_setup(cfg, check_data_dir(data), objects)
     cache_dir = build_cache(data, spec, progress=False)
     meta = json.loads((cache_dir / "meta.json").read_text())
     t0 = time.perf_counter()

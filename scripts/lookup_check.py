@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbtrack.cli import compose
+from rgbtrack.cli import compose, split_keys
 from rgbtrack.config import build, value
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import main_guard
 from rgbtrack.train.augment import AugmentSpec
-from rgbtrack.train.build import cache_spec, task_from_config
+from rgbtrack.train.build import pair_setup
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, init_distributed
-from rgbtrack.train.samples import build_cache, check_data_dir, load_cache, split_scenes
+from rgbtrack.train.samples import build_cache, check_data_dir, load_cache
 
 
 def _losses(task, net, cache, cfg, steps: int, augment) -> np.ndarray:
@@ -38,22 +38,15 @@ def _losses(task, net, cache, cfg, steps: int, augment) -> np.ndarray:
 
 
 def main(argv: list[str]) -> None:
-    steps = 300
-    overrides = []
-    for a in argv:
-        if a.startswith("steps="):
-            steps = int(a.split("=", 1)[1])
-        else:
-            overrides.append(a)
+    args, overrides = split_keys(argv, {"steps": "300"})
+    steps = int(args["steps"])
     cfg = compose("train", overrides)
     data = Path(cfg.data)
-    train_scenes, _ = split_scenes(check_data_dir(data).scene_ids(), value(cfg.cache, "val_fraction", float))
-    objects = load_dataset_objects(data)
-    task, net, hyp = task_from_config(cfg, objects)
-    cache = load_cache(build_cache(data, cache_spec(cfg, task, hyp, train_scenes, objects), progress=False))
+    task, net, _, _, _, spec = pair_setup(cfg, check_data_dir(data), load_dataset_objects(data))
+    cache = load_cache(build_cache(data, spec, progress=False))
     # the rendered crop's jitter only: every observed-crop op off
-    spec = build(AugmentSpec, cfg.augment, where="augment")
-    rendered_only = dataclasses.replace(spec, **{f.name: 0.0 for f in dataclasses.fields(spec)
+    augment = build(AugmentSpec, cfg.augment, where="augment")
+    rendered_only = dataclasses.replace(augment, **{f.name: 0.0 for f in dataclasses.fields(augment)
                                                  if f.name.startswith("p_") and f.name != "p_rendered_color"})
     real = _losses(task, net, cache, cfg, steps, rendered_only)
     rng = np.random.default_rng(0)

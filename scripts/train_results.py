@@ -215,10 +215,14 @@ def evaluate_set(data: Path, scenes: list[int] | None, nets: dict, entries: dict
         poses["trained + features + contour (pose colours)"] = np.stack(
             [start, contour_poses(frames, after, renderer, "pose")])
     errs = {k: pose_error_table(P, frames) for k, P in poses.items()}
+    z_gt = np.array([f.T_gt[2, 3] for f in frames])
     result = {"data": str(data), "scenes": len(scenes), "cases": len(frames),
               "refiner": {k: ref_task.summary(e) for k, e in errs.items()},
               # a network's: per pair and iteration (crops, forward, solve); a step's: per pair, the whole step
               "refiner_ms_per_pair": {k: round(v, 1) for k, v in ms.items()},
+              # the depth error, mm, after each iteration (0: the start): the axis RGB gets least right
+              "refiner_depth_mm": {k: [round(float(np.abs(P[i, :, 2, 3] - z_gt).mean() * 1000.0), 1)
+                                       for i in range(len(P))] for k, P in poses.items()},
               "refiner_by_distance": by_distance(poses["trained"], errs["trained"], frames),
               "scorer_groups": {k: sco_task.validate(m, frames, renderer, seed, "cpu")
                                 for k, m in nets["scorer"].items()}}

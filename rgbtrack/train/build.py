@@ -141,6 +141,14 @@ def cache_spec(cfg: DictConfig, task, hyp: HypothesisSpec, scene_ids: list[int],
                      refiner=weights_digest(refiner.state_dict) if refiner is not None else "")
 
 
+def pair_setup(cfg: DictConfig, ds, objects, refiner=None):
+    """What a refiner or scorer run (and the scripts that time or probe one) trains on: its task, network
+    arguments and hypothesis spec, the training and validation scenes, and the training cache's spec."""
+    task, net, hyp = task_from_config(cfg, objects, refiner)
+    train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
+    return task, net, hyp, train_scenes, val_scenes, cache_spec(cfg, task, hyp, train_scenes, objects, refiner)
+
+
 def provenance(cfg: DictConfig, data: Path, cache_dir: Path, cache_items: int, train_scenes: list[int],
                val_scenes: list[int], objects) -> dict:
     """What a training run records in its bundle: the data (with gen_data's manifest, so evaluations can
@@ -223,9 +231,7 @@ def run(cfg: DictConfig) -> dict:
     if cfg.model.kind == "segmenter":
         return run_segmenter(cfg, hw, loop, augment, data, ds, objects)
     hyp_refiner = hypothesis_refiner(cfg, hypotheses_from_config(cfg.model.hypotheses))
-    task, net, hyp = task_from_config(cfg, objects, hyp_refiner)
-    train_scenes, val_scenes = split_scenes(ds.scene_ids(), value(cfg.cache, "val_fraction", float))
-    spec = cache_spec(cfg, task, hyp, train_scenes, objects, hyp_refiner)
+    task, net, hyp, train_scenes, val_scenes, spec = pair_setup(cfg, ds, objects, hyp_refiner)
     lead = not dist.is_initialized() or dist.get_rank() == 0
     t0 = time.perf_counter()
     cache_dir = data / CACHE_DIR / spec.key()
