@@ -17,7 +17,7 @@ import numpy as np
 
 from rgbtrack.config import Configurable
 from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.se3 import make_T, rotation_angle
+from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle, transform_points
 from rgbtrack.models.crops import crop_pairs
 
 
@@ -79,9 +79,7 @@ class FeatureRefiner:
         z = depth_A[ij[:, 1], ij[:, 0]].astype(np.float64)
         ok = z > 0
         X_cam = backproject(uv_A[ok], z[ok], K_crop.astype(np.float64))
-        T_obj_cam = np.linalg.inv(T_cam_obj)
-        X_obj = X_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
-        return X_obj, uv_B[ok]
+        return transform_points(inv_T(T_cam_obj), X_cam), uv_B[ok]
 
     def refine(self, rgb: np.ndarray, K: np.ndarray, mesh_id: int, radius: float,
                T_cam_obj: np.ndarray) -> FeatureResult:

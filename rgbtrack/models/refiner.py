@@ -25,6 +25,7 @@ from rgbtrack.geometry.se3 import (
     matrix_to_axis_angle,
     rotation_6d_to_matrix,
 )
+from rgbtrack.models.inputs import IN_CHANNELS
 from rgbtrack.models.trunk import PairEncoder, ResBlock
 
 ROT_REPS = {"axis_angle": 3, "6d": 6}
@@ -67,7 +68,7 @@ class RefineNet(nn.Module):
     def __init__(
         self,
         width: float = 1.0,
-        in_channels: int = 6,
+        in_channels: int = IN_CHANNELS,
         rot_rep: str = "axis_angle",
         heads: int = 4,
         dropout: float = 0.0,
@@ -120,7 +121,7 @@ class FlowRefineNet(nn.Module):
 
     head = "flow"
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d", corr_radius: int = 0):
+    def __init__(self, width: float = 1.0, in_channels: int = IN_CHANNELS, positions: str = "2d", corr_radius: int = 0):
         super().__init__()
         self.encoder = PairEncoder(width, in_channels, positions)
         self.corr_radius = int(corr_radius)

@@ -3,6 +3,7 @@
 import torch
 from torch import nn
 
+from rgbtrack.models.inputs import IN_CHANNELS
 from rgbtrack.models.trunk import PairEncoder
 
 
@@ -16,7 +17,7 @@ class ScoreNet(nn.Module):
     running statistics).
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, heads: int = 4, dropout: float = 0.0,
+    def __init__(self, width: float = 1.0, in_channels: int = IN_CHANNELS, heads: int = 4, dropout: float = 0.0,
                  positions: str = "2d"):
         super().__init__()
         self.encoder = PairEncoder(width, in_channels, positions)

@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from rgbtrack.geometry.se3 import check_shape
+from rgbtrack.models.inputs import IN_CHANNELS
 
 
 def _channels(c, width):
@@ -79,7 +80,7 @@ class PairEncoder(nn.Module):
     over the row-major token index ("1d", FoundationPose's) or over row and column ("2d").
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 6, positions: str = "2d"):
+    def __init__(self, width: float = 1.0, in_channels: int = IN_CHANNELS, positions: str = "2d"):
         super().__init__()
         if positions not in POSITIONS:
             raise ValueError(f"positions must be one of {list(POSITIONS)}, got {positions!r}")
