@@ -39,7 +39,7 @@ from rgbtrack.infer.sources import open_input
 RUNS = {
     "paper": ("paper", False, []),
     "rgbtrack": ("rgbtrack", False, []),
-    "-area_search": ("rgbtrack", False, ["register.method=binary_search"]),
+    "-templates": ("rgbtrack", False, ["register.method=binary_search"]),
     "-start_prediction": ("rgbtrack", False, ["track.start=last"]),
     "-area_depth": ("rgbtrack", False, ["track.area_depth=false"]),
     "-anisotropic": ("rgbtrack", False, ["kalman.r_depth_rel=null"]),

@@ -55,13 +55,14 @@ from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import make_T
-from rgbtrack.infer.contour import ContourRefiner, ContourSettings, build_contour_model
+from rgbtrack.infer.contour import ContourRefiner, ContourSettings
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.register import Registrar
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
 from rgbtrack.render import make_renderer
+from rgbtrack.render.templates import build_contour_model
 from rgbtrack.train.build import hypotheses_from_config, task_from_config
 from rgbtrack.train.samples import DISTRIBUTIONS, list_instances, split_scenes
 from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, pose_errors

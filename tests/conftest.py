@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from rgbtrack.cli import compose
+from rgbtrack.render.templates import CACHE_ENV
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -30,6 +31,15 @@ def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -
     if check and proc.returncode != 0:
         raise AssertionError(f"rgbtrack.{module} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _template_cache(tmp_path_factory):
+    """Template banks cached in the session's temp folder (shared by its CLI runs), not in ~/.cache."""
+    patch = pytest.MonkeyPatch()
+    patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("cache")))
+    yield
+    patch.undo()
 
 
 @pytest.fixture

@@ -30,16 +30,24 @@ video: false        # also OUT/overlay.mp4
 progress: true
 
 register:           # rgbtrack.infer.register.RegisterSettings
-  method: area_search   # area_search | binary_search (paper's Algorithm 1) | depth_sampling (brute force)
+  method: templates     # templates (silhouette candidates) | binary_search (paper's Algorithm 1) | area_search
+                        # (grid at per-rotation depths) | depth_sampling (brute force)
   z_range: [0.2, 2.0]
   iterations: 2
-  first_iterations: 1   # area_search's full-grid round
+  first_iterations: 1   # the first round over all hypotheses (templates' candidates, area_search's grid)
   keep: 8
   max_rounds: 8
   samples: 8
   tol: 0.01
   views: 1              # rotation grid: icosphere subdivisions (0: 12 views, 1: 42, 2: 162) ...
   inplane: 6            # ... times in-plane rotations; 1 x 6 = FoundationPose's 252 (time is proportional)
+  bank_views: 4         # templates: the bank's icosphere subdivisions (4: 2562 views; built in ~8 s, cached on disk
+                        # in $RGBTRACK_CACHE or ~/.cache/rgbtrack) ...
+  bank_points: 64       # ... contour points per view ...
+  bank_inplane: 36      # ... times in-plane steps (10 deg)
+  candidates: 24        # the best matches, over distinct rotations, refined and ranked
+  min_sep_deg: 10.0     # between two candidates' rotations (up to symmetry)
+  iou_weight: 0.5       # the mask IoU's weight in the ranking (the scorer's is 1; both standardised)
 track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and recovery)
   iterations: 1
   start: prediction

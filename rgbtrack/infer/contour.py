@@ -2,9 +2,10 @@
 
 As SRT3D (Stoiber et al. 2022) does it, in numpy and OpenCV:
 
-- A **sparse viewpoint model** per object (``ContourModel``): for each of a few hundred view directions, the
-  silhouette's contour sampled at P points, each stored as an object-frame point and an object-frame normal
-  (the image normal, pointing out of the silhouette, lifted into 3D). Built once from renders.
+- A **sparse viewpoint model** per object (``rgbtrack.render.templates.ContourModel``): for each of a few
+  hundred view directions, the silhouette's contour sampled at P points, each stored as an object-frame
+  point and an object-frame normal (the image normal, pointing out of the silhouette, lifted into 3D).
+  Built once from renders and cached on disk (registration's template bank is the same model, denser).
 - **Colour histograms** of this sequence (``ColorHistograms``): foreground inside the projected silhouette
   (or a given mask), background in a band around it; blended frame after frame.
 - **Correspondence lines**: along each projected contour point's normal, the colours' foreground
@@ -25,80 +26,10 @@ import cv2
 import numpy as np
 
 from rgbtrack.config import Configurable
-from rgbtrack.geometry.camera import backproject, project_points, projection_jacobian
+from rgbtrack.geometry.camera import project_points, projection_jacobian
 from rgbtrack.geometry.masks import mask_box
-from rgbtrack.geometry.rotations import icosphere_views, view_rotation
-from rgbtrack.geometry.se3 import apply_centred_increment, centred_jacobian, make_T
-
-
-@dataclass(frozen=True)
-class ContourModel:
-    """Contour points of one object seen from V directions.
-
-    dirs: (V, 3) unit object-frame directions from the object's centre to the camera; points: (V, P, 3)
-    object-frame contour points, metres; normals: (V, P, 3) unit object-frame vectors, outward in the image;
-    loop: (V, P) int, which closed contour of the view each point lies on (points of a loop are in order).
-    """
-
-    dirs: np.ndarray
-    points: np.ndarray
-    normals: np.ndarray
-    loop: np.ndarray
-
-    def view(self, T_cam_obj: np.ndarray) -> int:
-        """The stored view nearest the one of pose T_cam_obj (4, 4)."""
-        R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
-        d = -R.T @ t
-        return int(np.argmax(self.dirs @ (d / np.linalg.norm(d))))
-
-
-def _outward_normals(pts: np.ndarray, mask: np.ndarray, k: int = 3) -> np.ndarray:
-    """(M, 2) unit image normals of a closed contour's pixels pts (M, 2) (x, y), pointing out of ``mask``."""
-    tangent = np.roll(pts, -k, 0) - np.roll(pts, k, 0)
-    n = np.stack([tangent[:, 1], -tangent[:, 0]], 1).astype(np.float64)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    h, w = mask.shape
-    probe = np.round(pts + 2.0 * n).astype(int)
-    inside = mask[np.clip(probe[:, 1], 0, h - 1), np.clip(probe[:, 0], 0, w - 1)]
-    n[inside] *= -1.0
-    return n
-
-
-def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int, n_points: int,
-                        size: int = 256) -> ContourModel:
-    """Render object ``mesh_id`` (of ``renderer``'s meshes; ``radius`` in metres) from the icosphere's
-    10 * 4**subdivisions + 2 directions (642 for 3) and sample ``n_points`` along each silhouette's contour."""
-    dirs = icosphere_views(subdivisions)
-    f = 2.0 * size
-    K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
-    z0 = 2.0 * radius * f / (0.8 * size)  # the object fills about 80 % of the view
-    V = len(dirs)
-    points, normals = np.zeros((V, n_points, 3)), np.zeros((V, n_points, 3))
-    loop = np.zeros((V, n_points), int)
-    for v, d in enumerate(dirs):
-        R = view_rotation(d)
-        T = make_T(R, np.array([0.0, 0.0, z0]))
-        depth = renderer.render_poses(mesh_id, T[None], K, size, size).depth[0]
-        mask = depth > 0
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        contours = [c[:, 0, :] for c in contours if len(c) >= 8]
-        if not contours:
-            raise ValueError(f"mesh {mesh_id}: no silhouette from view {v}")
-        lengths = np.array([len(c) for c in contours], float)
-        counts = np.maximum(1, np.round(n_points * lengths / lengths.sum()).astype(int))
-        counts[np.argmax(counts)] += n_points - counts.sum()  # exactly n_points in all
-        rows = []
-        for i, (c, m) in enumerate(zip(contours, counts, strict=True)):
-            n2 = _outward_normals(c, mask)
-            pick = np.linspace(0, len(c), m, endpoint=False).astype(int)
-            rows.append((c[pick], n2[pick], np.full(m, i)))
-        px, n2, ids = (np.concatenate(x) for x in zip(*rows, strict=True))
-        # a contour pixel is inside the silhouette: its edge is half a pixel out
-        p_cam = backproject(px + 0.5 * n2, depth[px[:, 1], px[:, 0]].astype(np.float64), K)
-        points[v] = (p_cam - T[:3, 3]) @ R  # R^T (p - t), row-wise
-        normals[v] = np.concatenate([n2, np.zeros((len(n2), 1))], 1) @ R
-        loop[v] = ids
-    return ContourModel(dirs=dirs, points=points, normals=normals, loop=loop)
+from rgbtrack.geometry.se3 import apply_centred_increment, centred_jacobian
+from rgbtrack.render.templates import ContourModel
 
 
 class ColorHistograms:

@@ -19,10 +19,10 @@ from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
 from rgbtrack.geometry.masks import box_centre, mask_box
-from rgbtrack.infer.contour import ContourModel, build_contour_model
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.segmenter import Segmenter
+from rgbtrack.render.templates import ContourModel, template_bank
 
 
 @dataclass
@@ -187,11 +187,13 @@ class PoseEstimator:
         return self.scorer.score(self.target(obs, obj, T))
 
     def contour_model(self, obj: int, views: int, points: int) -> ContourModel:
-        """Object ``obj``'s viewpoint model for the contour step (``build_contour_model``), built on first use."""
+        """Object ``obj``'s viewpoint model (the contour step's, and registration's template bank) at
+        ``views`` icosphere subdivisions and ``points`` contour points: from the on-disk cache when it holds
+        one of this very mesh (``template_bank``), else built from renders and cached; kept in memory."""
         key = (obj, int(views), int(points))
         if key not in self._contour_models:
-            self._contour_models[key] = build_contour_model(self.renderer, obj, self.objects[obj].radius, views,
-                                                            points)
+            o = self.objects[obj]
+            self._contour_models[key] = template_bank(self.renderer, obj, o.mesh, o.radius, int(views), int(points))
         return self._contour_models[key]
 
     def silhouettes(self, obs: Observation, obj: int, T: np.ndarray) -> Silhouettes:

@@ -27,7 +27,7 @@ from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import make_mask_tracker
 from rgbtrack.infer.overlay import draw_pose
 from rgbtrack.infer.register import RegisterSettings, Registrar
-from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size
+from rgbtrack.infer.scale import scale_binary_search, scale_from_depth, scale_from_distance, scale_from_size
 from rgbtrack.infer.sources import TrackInput, open_input
 from rgbtrack.infer.state import LossThresholds, TrackState
 from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings, track_all
@@ -237,14 +237,16 @@ def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple
         raise ConfigError(f"scale.mode: must be one of {', '.join(SCALE_MODES)}, got {mode!r}")
     if mode == "none":
         return est, None
-    reg = registrar(cfg, est)
+    reg = registrar(cfg, est, str(cfg.mode))
     obs = Observation(inp.rgb(0), inp.K, mask=inp.first_mask, source=f"{inp.name} frame {inp.stems[0]}")
     if mode == "depth":
         depth = inp.depth(0)
         if depth is None:
             raise RgbtrackError(f"{inp.name}: scale.mode=depth needs a first-frame depth image (depth/)")
         with_depth = Observation(obs.rgb, obs.K, mask=obs.mask, depth=depth, source=obs.source)
-        s = scale_binary_search(reg, with_depth, 0).scale
+        # the paper's search where the mode keeps Algorithm 1; else one registration and the depths' ratio
+        search = scale_binary_search if reg.settings.method == "binary_search" else scale_from_depth
+        s = search(reg, with_depth, 0).scale
     elif mode == "distance":
         if cfg.scale.distance is None:
             raise ConfigError("scale.distance: scale.mode=distance needs scale.distance=METRES")

@@ -6,9 +6,16 @@ Without depth the translation's z is unknown, so it is searched:
   hypotheses at the mask centre are refined and scored; the best one's rendered silhouette is compared
   with the mask (larger -> too close -> raise the lower bound, else lower the upper bound); stop when the
   refined z moves < ``tol`` or the range is < ``tol``.
-- ``area_search`` (the default, faster): a silhouette's area scales as 1/z^2, so the mask's area gives z
-  directly, first from the mesh's mean silhouette area over the grid, then from the best hypothesis'
-  rendered area. Only the first round runs the full grid (one refine iteration); the ``keep`` best go on.
+- ``templates`` (the default): candidates from the silhouette before any network. The object's template
+  bank (``rgbtrack.render.templates``: a few thousand views times in-plane steps, cached on disk) is
+  matched against the mask; every template sits at the depth its own area implies, its centroid on the
+  mask centroid's ray. The ``candidates`` best, spread over distinct rotations, are refined, and ranked
+  by the scorer plus ``iou_weight`` times the IoU of their rendered silhouettes with the mask (both
+  standardised over the candidates). No depth rounds follow: the tracker's feature and contour steps fix
+  the depth (rounds measured worse, docs/results.md).
+- ``area_search``: a silhouette's area scales as 1/z^2, so the mask's area gives each grid rotation's z
+  directly (its own silhouette area at 1 m, from the template bank), then the best hypothesis' rendered
+  area corrects it. Only the first round runs the full grid (one refine iteration); the ``keep`` best go on.
 - ``depth_sampling``: the brute-force ablation, the full grid at ``samples`` depths spread over the range,
   keeping the hypothesis whose silhouette area matches best among the best-scored of each depth.
 - ``with_depth``: FoundationPose's "+ depth" initialisation, z from the median depth inside the mask.
@@ -24,27 +31,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rgbtrack.config import yaml_defaults
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
+from rgbtrack.render.templates import ContourModel, SilhouetteCandidates, match_silhouette
 
-METHODS = ("area_search", "binary_search", "depth_sampling")
+METHODS = ("templates", "area_search", "binary_search", "depth_sampling")
 
 
-class RegistrationError(ValueError):
+class RegistrationError(RgbtrackError):
     """Registration cannot start (empty mask, mask and image of different sizes ...); one line."""
 
 
 @dataclass
 class Registration:
-    """T_cam_obj (4, 4) of the centred mesh, its score, and how the search went (trials: (z, area ratio))."""
+    """T_cam_obj (4, 4) of the centred mesh, its score, and how the search went (trials: (z, area ratio);
+    pool: (N, 4, 4) the refined hypotheses the pose was chosen from, when the search keeps them)."""
 
     T_cam_obj: np.ndarray
     score: float
     trials: list[tuple[float, float]] = field(default_factory=list)
     hypotheses: int = 0
     seconds: float = 0.0
+    pool: np.ndarray | None = None
 
 
 _DEFAULTS = yaml_defaults("track.yaml", "register")
@@ -52,12 +64,17 @@ _DEFAULTS = yaml_defaults("track.yaml", "register")
 
 @dataclass
 class RegisterSettings:
-    """Search settings (metres). iterations: refine iterations per round; first_iterations: area_search's
-    full-grid round (its ``keep`` best are then refined ``iterations`` more times before the depth
-    rounds); max_rounds: depth rounds at most; samples: depths of depth_sampling; tol: the stop tolerance
-    on z; views, inplane: the rotation grid, icosphere subdivisions (0, 1, 2: 12, 42, 162 views) times in-plane
-    rotations (``rotation_grid``; 1, 6 = FoundationPose's 252). Defaults: the ``register`` node of
-    conf/track.yaml."""
+    """Search settings (metres).
+
+    iterations: refine iterations per round; first_iterations: the first round's, over all hypotheses
+    (area_search's grid, whose ``keep`` best are then refined ``iterations`` more times before the depth
+    rounds; the templates' candidates); max_rounds: depth rounds at most; samples: depths of
+    depth_sampling; tol: the stop tolerance on z; views, inplane: the rotation grid, icosphere subdivisions
+    (0, 1, 2: 12, 42, 162 views) times in-plane rotations (``rotation_grid``; 1, 6 = FoundationPose's 252).
+    templates: bank_views (icosphere subdivisions, 4: 2562 views), bank_points (contour points per view),
+    bank_inplane (in-plane steps), candidates (refined and ranked), min_sep_deg (between candidates'
+    rotations), iou_weight (the mask IoU's weight in the ranking, against the scorer's 1).
+    Defaults: the ``register`` node of conf/track.yaml."""
 
     method: str = _DEFAULTS["method"]
     z_range: tuple[float, float] = _DEFAULTS["z_range"]
@@ -69,6 +86,12 @@ class RegisterSettings:
     tol: float = _DEFAULTS["tol"]
     views: int = _DEFAULTS["views"]
     inplane: int = _DEFAULTS["inplane"]
+    bank_views: int = _DEFAULTS["bank_views"]
+    bank_points: int = _DEFAULTS["bank_points"]
+    bank_inplane: int = _DEFAULTS["bank_inplane"]
+    candidates: int = _DEFAULTS["candidates"]
+    min_sep_deg: float = _DEFAULTS["min_sep_deg"]
+    iou_weight: float = _DEFAULTS["iou_weight"]
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -78,6 +101,9 @@ class RegisterSettings:
             raise ValueError(f"register z_range must be 0 < z_min < z_max, got {self.z_range}")
         if self.views not in (0, 1, 2) or self.inplane < 1:
             raise ValueError(f"register views must be 0, 1 or 2 and inplane >= 1, got {self.views}, {self.inplane}")
+        if not 1 <= self.bank_views <= 5 or self.bank_points < 8 or self.bank_inplane < 1 or self.candidates < 1:
+            raise ValueError(f"register bank_views must be 1-5, bank_points >= 8, bank_inplane and candidates >= 1, "
+                             f"got {self.bank_views}, {self.bank_points}, {self.bank_inplane}, {self.candidates}")
 
 
 class Registrar:
@@ -93,7 +119,6 @@ class Registrar:
         self.settings = settings or RegisterSettings()
         self.R_grid = rotation_grid(self.settings.views, self.settings.inplane) if R_grid is None \
             else np.asarray(R_grid, np.float64)
-        self._mean_area_1m: dict[int, float] = {}
         self._grids: dict[int, np.ndarray] = {}
 
     def __call__(self, obs: Observation, obj: int, method: str | None = None) -> Registration:
@@ -139,12 +164,37 @@ class Registrar:
         """Rendered silhouette area of pose T over the mask's area (> 1: the object is drawn too close)."""
         return float(self.est.silhouettes(obs, obj, T[None]).area[0]) / mask_stats(obs.mask).area
 
-    def mean_area_1m(self, obs: Observation, obj: int) -> float:
-        """Mean silhouette area (pixels) of the object over the grid's rotations at 1 m, with obs.K."""
-        if obj not in self._mean_area_1m:
-            T = make_T(self.R_grid[:: max(1, len(self.R_grid) // 42)], np.array([0.0, 0.0, 1.0]))
-            self._mean_area_1m[obj] = float(self.est.silhouettes(obs, obj, T).area.mean())
-        return self._mean_area_1m[obj]
+    def bank(self, obj: int) -> ContourModel:
+        """Object ``obj``'s template bank (built on first use, or read from the on-disk cache)."""
+        s = self.settings
+        return self.est.contour_model(obj, s.bank_views, s.bank_points)
+
+    def area_depths(self, obs: Observation, obj: int, R: np.ndarray) -> np.ndarray:
+        """(N,) the depth at which each rotation R (N, 3, 3), centred on the mask's ray, draws a silhouette of
+        the mask's area (areas at 1 m from the template bank, in-plane invariant), clipped to z_range."""
+        K = obs.K
+        a = self.bank(obj).area_1m(R) * K[0, 0] * K[1, 1]
+        return np.clip(np.sqrt(a / mask_stats(obs.mask).area), *self.settings.z_range)
+
+    def candidates(self, obs: Observation, obj: int, n: int | None = None) -> SilhouetteCandidates:
+        """The ``n`` (default ``candidates``) best template matches of the mask (``match_silhouette``)."""
+        s = self.settings
+        return match_silhouette(self.bank(obj), obs.mask, obs.K, s.bank_inplane, n or s.candidates,
+                                sym_R=self.est.objects[obj].symmetries[:, :3, :3], min_sep_deg=s.min_sep_deg,
+                                z_range=s.z_range)
+
+    def mask_ious(self, obs: Observation, obj: int, T: np.ndarray) -> np.ndarray:
+        """(N,) IoU of the rendered silhouettes of poses T (N, 4, 4) with the observation's mask."""
+        sil = self.est.silhouettes(obs, obj, T)
+        return np.array([mask_iou(sil.image_mask(i, obs.hw), obs.mask) for i in range(len(T))])
+
+    def rank(self, obs: Observation, obj: int, T: np.ndarray, scores: np.ndarray) -> np.ndarray:
+        """(N,) ranking values of refined hypotheses T (N, 4, 4) with scores (N,): the standardised score plus
+        ``iou_weight`` times the standardised mask IoU."""
+        def z(x):
+            return (x - x.mean()) / (x.std() + 1e-9)
+        w = self.settings.iou_weight
+        return z(scores) + (w * z(self.mask_ious(obs, obj, T)) if w and len(T) > 1 else 0.0)
 
     # ---- the searches ----------------------------------------------------------------------------------
 
@@ -163,6 +213,7 @@ class Registrar:
             ratio = self.area_ratio(obs, obj, best_T)
             trials.append((float(best_T[2, 3]), ratio))
             z = best_T[2, 3]
+            pool = T
             if abs(z - last_z) < s.tol or abs(high - low) < s.tol:
                 break
             last_z = z
@@ -172,18 +223,28 @@ class Registrar:
                 high = mid
             else:
                 break
-        return Registration(best_T, best_score, trials, n)
+        return Registration(best_T, best_score, trials, n, pool=pool)
+
+    def templates(self, obs: Observation, obj: int) -> Registration:
+        """The template bank's candidates, refined and ranked (module doc)."""
+        c = self.candidates(obs, obj)
+        T, scores = self.refine_score(obs, obj, c.T_cam_obj, self.settings.first_iterations)
+        i = int(np.argmax(self.rank(obs, obj, T, scores)))
+        return Registration(T[i], float(scores[i]), [], len(T), pool=T)
 
     def area_search(self, obs: Observation, obj: int) -> Registration:
-        """z from the mask area (area ~ 1/z^2), then the best hypotheses re-placed at the depth their own
-        rendered area implies until z moves < tol (module doc)."""
+        """Each grid rotation at the depth its own silhouette area implies, then the best hypotheses re-placed
+        at the depth their rendered area implies until z moves < tol (module doc)."""
         s = self.settings
-        z = float(np.clip(np.sqrt(self.mean_area_1m(obs, obj) / mask_stats(obs.mask).area), *s.z_range))
-        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, z, self.grid(obj)), s.first_iterations)
+        R = self.grid(obj)
+        t = backproject(np.broadcast_to(mask_stats(obs.mask).centre, (len(R), 2)), self.area_depths(obs, obj, R),
+                        obs.K)
+        T, scores = self.refine_score(obs, obj, make_T(R, t), s.first_iterations)
         keep = np.argsort(-scores)[: s.keep]
         T, scores = self.refine_score(obs, obj, T[keep])
         reg = self.depth_rounds(obs, obj, T, scores, s.max_rounds)
         reg.hypotheses += len(keep) + len(self.grid(obj))
+        reg.pool = T
         return reg
 
     def depth_rounds(self, obs: Observation, obj: int, T: np.ndarray, scores: np.ndarray, rounds: int,

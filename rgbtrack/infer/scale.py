@@ -8,6 +8,10 @@ trial is a registration of the unscaled mesh at depth z / s: no mesh is rescaled
   depth held at z_d / s) and its silhouette area compared with the mask: larger -> s too big.
   Bisection (in log scale) over [s_min, s_max] stops when the areas differ by < ``area_tol_px`` or the
   range is < ``tol``.
+- ``scale_from_depth`` (the default with depth): a depth for each rotation makes scale one-dimensional. The
+  unscaled mesh is registered from RGB (registration's own search), which fixes its rotation and its
+  ray; a mesh scaled by s draws the same image with every depth times s, so s is the ratio of the observed
+  to the rendered depth over the pixels both cover (medians): one render, no search.
 - ``scale_from_distance`` (RGB only): when the user knows the object's distance, s = z_known / z_rgb,
   z_rgb the depth at which the unscaled mesh matches the mask (depth search of registration).
 - ``scale_from_size``: when the user knows the object's true diameter, s = true / mesh diameter.
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from rgbtrack.infer.estimator import Observation, mask_stats
@@ -78,6 +83,23 @@ def scale_binary_search(registrar: Registrar, obs: Observation, obj: int, s_rang
             lo = np.log(s)
     s, T = best
     return ScaleResult(s, _unscaled_to_scaled(T, s), trials)
+
+
+def scale_from_depth(registrar: Registrar, obs: Observation, obj: int) -> ScaleResult:
+    """The scale from the first frame's depth and an RGB registration of the unscaled mesh (module doc)."""
+    _median_depth(obs)  # refuses a frame without valid depth in the mask
+    z_obs = obs.depth
+    rgb_only = Observation(obs.rgb, obs.K, mask=obs.mask, source=obs.source)
+    reg = registrar(rgb_only, obj)
+    sil = registrar.est.silhouettes(rgb_only, obj, reg.T_cam_obj[None])
+    H, W = obs.hw
+    rendered = cv2.warpAffine(sil.depth[0].astype(np.float32), sil.A[0][:2], (W, H),
+                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    both = obs.mask & (rendered > 0) & (z_obs > 0.001)
+    if not both.any():
+        raise RegistrationError(f"{obs.source}: the registered pose does not cover the mask; no scale from depth")
+    s = float(np.median(z_obs[both]) / np.median(rendered[both]))
+    return ScaleResult(s, _unscaled_to_scaled(reg.T_cam_obj, s), [(s, 1.0)])
 
 
 def scale_from_distance(registrar: Registrar, obs: Observation, obj: int, distance: float) -> ScaleResult:

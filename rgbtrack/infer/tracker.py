@@ -24,13 +24,14 @@ from rgbtrack.data.objects import ObjectModel
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import backproject
 from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle
-from rgbtrack.infer.contour import ColorHistograms, ContourModel, ContourRefiner
+from rgbtrack.infer.contour import ColorHistograms, ContourRefiner
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
 from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import MaskTracker
 from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
+from rgbtrack.render.templates import ContourModel
 
 INPUT_MODES = ("zero", "last_depth")
 
@@ -164,6 +165,7 @@ class Tracker:
         self.K = np.asarray(K, np.float64)
         self.hw = tuple(image_size)
         self.registrar = registrar or Registrar(estimator)
+        self.last_registration = None  # the first frame's Registration (its pool of hypotheses, trials ...)
         self.settings = settings or TrackSettings()
         if self.settings.recovery and mask_tracker is None:
             raise ValueError("recovery needs a 2D mask tracker")
@@ -203,7 +205,7 @@ class Tracker:
         """Pose from an image and the object's mask (depth: the "+ depth" initialisation)."""
         timer, t0 = _Timer(), time.perf_counter()
         obs = self._obs(rgb, np.asarray(mask, bool), depth)
-        reg = self.registrar(obs, self.obj)
+        reg = self.last_registration = self.registrar(obs, self.obj)
         t = timer("register", t0)
         self._histograms = None
         self.T = self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer)
@@ -464,7 +466,8 @@ class Tracker:
         A mask the 2D tracker found anywhere in the image (``MaskTracker.detected``: the object reappeared, or
         entered the frame) starts a re-registration from that mask alone: rotations spread over the whole
         grid, at the depth its area implies where it can (else the prediction's), not a search around a
-        prediction that went stale while the object was away."""
+        prediction that went stale while the object was away. (The template matcher's candidates in their
+        place measured worse: docs/results.md#registration-from-silhouette-candidates.)"""
         it = self.settings.recovery_iterations
         with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
         s = self.settings

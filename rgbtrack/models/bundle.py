@@ -18,6 +18,7 @@ import torch
 
 from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
+from rgbtrack.models.inputs import IN_CHANNELS
 
 BUNDLE_FORMAT = "rgbtrack-bundle"
 BUNDLE_VERSION = 1
@@ -25,9 +26,10 @@ KINDS = ("refiner", "scorer", "segmenter")
 
 
 BUNDLE_FILE = "bundle.pt"  # what a training run writes into its folder
-# Network arguments that bundles saved before they existed lack, and the value those networks were built with
-# (the refiner's and the scorer's; the segmenter came later).
-LEGACY_NET = {"positions": "1d"}
+# Network arguments a recorded config may lack, and the value those networks were built with (the refiner's
+# and the scorer's; the segmenter came later): bundles saved before ``positions`` existed, and configs that
+# leave ``in_channels`` to its one value since the validity channel went (older bundles record it).
+LEGACY_NET = {"positions": "1d", "in_channels": IN_CHANNELS}
 
 
 def with_legacy(kind: str, net: dict) -> dict:

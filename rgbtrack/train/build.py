@@ -114,11 +114,12 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
 def hypothesis_refiner(cfg: DictConfig, hyp: HypothesisSpec):
     """The refiner entry (``load_bundle``) that refines the scorer's grid hypotheses: ``model.refiner``, a bundle
     or run folder; None for other sources. A one-line error when it is needed and missing."""
-    if hyp.source != "grid":
+    if hyp.source == "random":
         return None
     path = cfg.model.get("refiner")
     if not path:
-        raise ConfigError("model.hypotheses.source=grid needs model.refiner=BUNDLE_OR_RUNDIR (a trained refiner)")
+        raise ConfigError(f"model.hypotheses.source={hyp.source} needs model.refiner=BUNDLE_OR_RUNDIR (a trained "
+                          "refiner)")
     try:
         return load_bundle(path, require=("refiner",))["refiner"]
     except BundleError as e:

@@ -216,7 +216,7 @@ class Trainer:
             entry = load_bundle(path, require=(self.task.kind,))[self.task.kind]
         except BundleError as e:
             raise TrainError(f"init: {e}") from None
-        if entry.net != with_legacy(self.task.kind, self.net_args):
+        if with_legacy(self.task.kind, entry.net) != with_legacy(self.task.kind, self.net_args):
             raise TrainError(f"init={path}: its {self.task.kind} network {entry.net} is not this run's "
                              f"{self.net_args}; set size= and model.* as it was trained")
         self.model.load_state_dict(entry.state_dict)

@@ -20,6 +20,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from rgbtrack.config import yaml_defaults
 from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
 from rgbtrack.data.objects import ObjectSet, load_dataset_objects
@@ -32,6 +33,7 @@ from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import weights_digest
 from rgbtrack.models.crops import crop_pairs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
+from rgbtrack.render.templates import ContourModel, match_silhouette, template_bank
 from rgbtrack.train.perturb import (
     closest_symmetric,
     perturb_poses,
@@ -45,6 +47,7 @@ CACHE_DIR = "rgbtrack_cache"
 # 3: mask_B, the observed instance's visible mask in each crop (background swap at training time)
 # 4: scorer groups from the refined grid (HypothesisSpec.source), labels that may count translation
 CACHE_VERSION = 4
+_REGISTER = yaml_defaults("track.yaml", "register")  # the template bank registration matches
 
 
 class TrainDataError(RgbtrackError):
@@ -62,7 +65,7 @@ class Instance:
 
 
 DISTRIBUTIONS = ("uniform", "gaussian")
-SOURCES = ("random", "grid")
+SOURCES = ("random", "grid", "templates")
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,9 @@ class HypothesisSpec:
     that; all share the translation noise trans_max, so rotation is what tells them apart. With "grid"
     (the groups registration scores, ``grid_hypotheses``): grid rotations at the mask centre at a trial
     depth (the truth's times exp(N(0, depth_std))), refined refine_iterations times by a trained refiner.
+    With "templates" (what the default registration ranks, ``template_hypotheses``): the template
+    matcher's best candidates on the visible mask, each at its own depth, and n_depth depth negatives,
+    refined the same way.
     A hypothesis is positive within positive_deg (symmetry-aware) and, where pos_trans_frac is set,
     within pos_trans_frac x the object's diameter of the true translation.
 
@@ -102,16 +108,19 @@ class HypothesisSpec:
     depth_std: float | None = None
     refine_iterations: int | None = None
     pos_trans_frac: float | None = None
+    n_depth: int | None = None
 
     def __post_init__(self):
         if self.distribution not in DISTRIBUTIONS:
             raise ValueError(f"distribution must be one of {list(DISTRIBUTIONS)}, got {self.distribution!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {list(SOURCES)}, got {self.source!r}")
-        if self.source == "grid" and self.group_size == 1:
-            raise ValueError("source grid makes scorer groups: group_size must be > 1")
+        if self.source != "random" and self.group_size == 1:
+            raise ValueError(f"source {self.source} makes scorer groups: group_size must be > 1")
         if self.source == "grid":
             need = ("n_pos", "n_near", "positive_deg", "depth_std", "refine_iterations")
+        elif self.source == "templates":
+            need = ("n_depth", "positive_deg", "depth_std", "refine_iterations")
         elif self.group_size != 1:
             need = ("trans_max", "n_pos", "n_near", "pos_rot_max_deg", "near_rot_max_deg", "positive_deg")
         elif self.distribution == "gaussian":
@@ -172,6 +181,41 @@ def grid_hypotheses(T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray, 
     return T[rng.permutation(spec.group_size)]
 
 
+def template_hypotheses(T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                        rng: np.random.Generator, spec: HypothesisSpec, refine, bank: ContourModel) -> np.ndarray:
+    """(group_size, 4, 4) hypotheses as the default registration makes them, in random order.
+
+    The template matcher's (``match_silhouette``) best group_size - n_depth candidates on the visible mask
+    (H, W), each at the depth its silhouette implies, and n_depth depth negatives: the candidate nearest
+    the truth T_gt (4, 4) (symmetry-aware), slid along its ray to its depth times exp(+-U(2, 4) depth_std);
+    then ``refine`` ((N, 4, 4) -> (N, 4, 4)) as registration refines them.
+    """
+    n = spec.group_size - spec.n_depth
+    if n < 1:
+        raise ValueError(f"template groups need group_size > n_depth, got {spec.group_size}, {spec.n_depth}")
+    T = match_silhouette(bank, mask, K, top=n, sym_R=symmetries[:, :3, :3]).T_cam_obj
+    if len(T) < n:  # a silhouette with fewer distinct look-alikes: the best again, jittered in depth below
+        T = np.concatenate([T, np.repeat(T[:1], n - len(T), 0)])
+    near = T[int(np.argmin(symmetric_rotation_error(T[:, :3, :3], T_gt[:3, :3], symmetries)))]
+    f = np.exp(rng.choice([-1.0, 1.0], spec.n_depth) * rng.uniform(2, 4, spec.n_depth) * spec.depth_std)
+    wrong = np.repeat(near[None], spec.n_depth, 0)
+    wrong[:, :3, 3] *= f[:, None]
+    T = refine(np.concatenate([T, wrong]))
+    return T[rng.permutation(spec.group_size)]
+
+
+def registration_hypotheses(spec: HypothesisSpec, T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray,
+                            K: np.ndarray, rng: np.random.Generator, refine, renderer, mesh_id: int, mesh,
+                            radius: float) -> np.ndarray:
+    """A group as registration makes it, by ``spec.source``: ``grid_hypotheses`` or ``template_hypotheses``
+    (with registration's own template bank of the renderer's mesh ``mesh_id``, as conf/track.yaml's
+    register node sets it)."""
+    if spec.source == "grid":
+        return grid_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine)
+    bank = template_bank(renderer, mesh_id, mesh, radius, _REGISTER["bank_views"], _REGISTER["bank_points"])
+    return template_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine, bank)
+
+
 def positives(T_hyp: np.ndarray, T_gt: np.ndarray, symmetries: np.ndarray, diameter: float,
               spec: HypothesisSpec) -> np.ndarray:
     """(L,) bool: which hypotheses T_hyp (L, 4, 4) a scorer should rank first (spec's positive_deg and
@@ -228,7 +272,7 @@ class CacheSpec:
     with_depth: bool = False
     chunk_instances: int = 256
     meshes: str = ""  # ObjectSet.fingerprint() of the meshes the crops are rendered from
-    refiner: str = ""  # weights_digest of the refiner that refines grid hypotheses (source grid)
+    refiner: str = ""  # weights_digest of the refiner that refines registration's hypotheses (source grid, templates)
     generation: int = 0  # CacheGenerations' index: the same instances at newly drawn hypotheses
 
     def key(self) -> str:
@@ -259,21 +303,23 @@ def render_item(renderer, objects: ObjectSet, frame, inst: Instance, spec: Cache
 
     Poses are of the centred mesh the renderer draws (the BOP pose moved by the object's offset). mask_B
     (L, S, S) bool is the instance's visible mask cropped as rgb_B: what a background swap keeps.
-    refiner: refines the hypotheses of source "grid" (required there)."""
+    refiner: refines the hypotheses of sources "grid" and "templates" (required there)."""
     obj = objects[inst.obj_id]
     T_gt = obj.to_centred(frame.gts[inst.gt_id].T_cam_obj)
     h = spec.hypotheses
-    if h.source == "grid":
+    if h.source == "random":
+        T_hyp = sample_hypotheses(T_gt, rng, h)
+    else:
         if refiner is None:
-            raise ValueError("grid hypotheses need a refiner")
-        target = CropTarget(frame.rgb, frame.camera.K, None, objects.index(inst.obj_id), obj.radius, np.eye(4)[None])
+            raise ValueError(f"{h.source} hypotheses need a refiner")
+        i = objects.index(inst.obj_id)
+        target = CropTarget(frame.rgb, frame.camera.K, None, i, obj.radius, np.eye(4)[None])
 
         def refine(T):
             return refiner.refine([replace(target, T_cam_obj=T)], h.refine_iterations)[0]
 
-        T_hyp = grid_hypotheses(T_gt, obj.symmetries, frame.masks_visib[inst.gt_id], frame.camera.K, rng, h, refine)
-    else:
-        T_hyp = sample_hypotheses(T_gt, rng, h)
+        T_hyp = registration_hypotheses(h, T_gt, obj.symmetries, frame.masks_visib[inst.gt_id], frame.camera.K, rng,
+                                        refine, renderer, i, obj.mesh, obj.radius)
     return render_item_at(renderer, objects, frame, inst, spec, T_hyp)
 
 
@@ -329,9 +375,9 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
     objects = load_dataset_objects(data_dir)
     renderer = cache_renderer(spec, objects)
     ref = None
-    if spec.hypotheses.source == "grid":
+    if spec.hypotheses.source != "random":
         if refiner is None or weights_digest(refiner.state_dict) != spec.refiner:
-            raise ValueError("a cache of grid hypotheses needs the refiner its spec names")
+            raise ValueError(f"a cache of {spec.hypotheses.source} hypotheses needs the refiner its spec names")
         ref = PoseRefiner(refiner.build(), renderer, refiner.inputs)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)

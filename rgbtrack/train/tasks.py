@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import trimesh
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.objects import ObjectSet
@@ -20,7 +21,7 @@ from rgbtrack.models.refiner import FlowOutput, RefineOutput, decoded_rotation, 
 from rgbtrack.train.augment import AugmentSpec, augment_rendered, augment_rgb
 from rgbtrack.train.losses import flow_loss, flow_targets, pairwise_hinge, refiner_loss
 from rgbtrack.train.perturb import perturb_poses, symmetric_rotation_error
-from rgbtrack.train.samples import HypothesisSpec, Instance, grid_hypotheses, sample_hypotheses
+from rgbtrack.train.samples import HypothesisSpec, Instance, registration_hypotheses, sample_hypotheses
 
 
 @dataclass
@@ -89,6 +90,7 @@ class ValFrame:
     symmetries: np.ndarray
     points: np.ndarray
     mask: np.ndarray
+    mesh: trimesh.Trimesh  # centred, metres (the template bank's key, for groups of source "templates")
 
     def target(self, T: np.ndarray, depth: bool = True) -> CropTarget:
         """Hypotheses T (N, 4, 4) of this instance, as the networks take them (observed depth if ``depth``)."""
@@ -106,7 +108,7 @@ def load_val_frames(ds: BopDataset, instances: list[Instance], objects: ObjectSe
         frames.append(ValFrame(
             rgb=f.rgb, depth=f.depth, K=f.camera.K, T_gt=obj.to_centred(f.gts[inst.gt_id].T_cam_obj),
             obj_id=inst.obj_id, mesh_id=objects.index(inst.obj_id), radius=obj.radius,
-            symmetries=obj.symmetries, points=obj.model_points(), mask=f.masks_visib[inst.gt_id],
+            symmetries=obj.symmetries, points=obj.model_points(), mask=f.masks_visib[inst.gt_id], mesh=obj.mesh,
         ))
     return frames
 
@@ -241,14 +243,15 @@ def pose_error_table(poses: np.ndarray, frames: list[ValFrame]) -> np.ndarray:
 class ScorerTask(_PairTask):
     """Pairwise hinge within each group; validation: how often the top-scored hypothesis is right.
 
-    refiner: the ModelEntry that refines grid hypotheses (``hypotheses.source`` "grid"), in validation too.
+    refiner: the ModelEntry that refines registration's hypotheses (``hypotheses.source`` "grid" or
+    "templates"), in validation too.
     """
 
     kind = "scorer"
 
     def __init__(self, inputs: dict, margin: float, hypotheses: HypothesisSpec, refiner=None):
-        if hypotheses.source == "grid" and refiner is None:
-            raise ValueError("a scorer on grid hypotheses needs the refiner that refines them")
+        if hypotheses.source != "random" and refiner is None:
+            raise ValueError(f"a scorer on {hypotheses.source} hypotheses needs the refiner that refines them")
         self.inputs = inputs
         self.margin = margin
         self.hypotheses = hypotheses
@@ -258,7 +261,7 @@ class ScorerTask(_PairTask):
         """The fixed hypothesis group (L, 4, 4) of each validation frame, made as training makes them."""
         rng = np.random.default_rng([seed, 104729])
         h = self.hypotheses
-        if h.source != "grid":
+        if h.source == "random":
             return [sample_hypotheses(f.T_gt, rng, h) for f in frames]
         ref = PoseRefiner(self.refiner.build(device), renderer, self.refiner.inputs, device)
         out = []
@@ -266,7 +269,8 @@ class ScorerTask(_PairTask):
             def refine(T, f=f):
                 return ref.refine([f.target(T, depth=False)], h.refine_iterations)[0]
 
-            out.append(grid_hypotheses(f.T_gt, f.symmetries, f.mask, f.K, rng, h, refine))
+            out.append(registration_hypotheses(h, f.T_gt, f.symmetries, f.mask, f.K, rng, refine, renderer, f.mesh_id,
+                                               f.mesh, f.radius))
         return out
 
     def loss(self, model, batch: PairBatch) -> tuple[torch.Tensor, dict]:
@@ -279,7 +283,8 @@ class ScorerTask(_PairTask):
 
     def validate(self, model, frames: list[ValFrame], renderer, seed: int, device) -> dict[str, float]:
         """Fraction of groups whose top hypothesis is within positive_deg (and 1 cm) of ground truth; for grid
-        groups also how often a perfect pick would be (``oracle``: any hypothesis within positive_deg)."""
+        and template groups also how often a perfect pick would be (``oracle``: any hypothesis within
+        positive_deg)."""
         ok_rot, ok_both, oracle = [], [], []
         scorer = PoseScorer(model, renderer, self.inputs, device)
         for f, T in zip(frames, self.groups(frames, renderer, seed, device), strict=True):
@@ -290,7 +295,7 @@ class ScorerTask(_PairTask):
             ok_both.append(r < self.hypotheses.positive_deg and t < 10.0)
             oracle.append(rot.min() < self.hypotheses.positive_deg)
         out = {"top1_within_deg": float(np.mean(ok_rot)), "top1_within_deg_1cm": float(np.mean(ok_both))}
-        if self.hypotheses.source == "grid":
+        if self.hypotheses.source != "random":
             return out | {"oracle": float(np.mean(oracle))}
         return out | {"chance": self.hypotheses.n_pos / self.hypotheses.group_size}
 

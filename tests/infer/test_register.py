@@ -1,10 +1,11 @@
-"""Registration without depth (Algorithm 1 and the area search), with depth, and its errors."""
+"""Registration without depth (silhouette candidates, Algorithm 1, the area search), with depth, its errors."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.infer.estimator import Observation
 from rgbtrack.infer.register import RegisterSettings, Registrar, RegistrationError
 from tests.infer.conftest import gt_centred, rot_err_deg
@@ -16,8 +17,8 @@ def _first(box_seq, depth=False):
 
 @pytest.mark.parametrize("method", ["area_search", pytest.param("binary_search", marks=pytest.mark.slow)])
 def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_object, box_symmetries, method):
-    # A coarse 42-rotation grid keeps the binary search short; the search starts far from the true depth
-    # (mid-range 1.1 m for the binary search, the mean-silhouette guess for the area search).
+    # A coarse 42-rotation grid keeps the binary search short; the binary search starts far from the true
+    # depth (mid-range 1.1 m), the area search at each rotation's own area depth.
     grid = Registrar(estimator).R_grid[::6]
     reg = Registrar(estimator, RegisterSettings(method=method, z_range=(0.2, 2.0)), R_grid=grid)
     obs = _first(box_seq)
@@ -30,10 +31,24 @@ def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_obj
         assert abs(res.trials[0][0] - z_gt) > 0.05 * z_gt  # its first round, at mid-range, is far off
     else:
         # Its rounds end at the true depth, where the best pose's silhouette has the mask's area (they stop
-        # when z would move < tol = 1 cm: an area within 4 % at 0.5 m), wherever its start (the depth at
-        # which the mesh's mean silhouette has the mask's area) was.
+        # when z would move < tol = 1 cm: an area within 4 % at 0.5 m).
         z_last, area_ratio = res.trials[-1]
         assert abs(z_last - z_gt) < 0.05 * z_gt and abs(area_ratio - 1) < 0.05, res.trials
+
+
+def test_template_candidates_register_the_first_frame(estimator, box_seq, box_object, box_symmetries):
+    reg = Registrar(estimator)
+    assert reg.settings.method == "templates"  # the default
+    res = reg(_first(box_seq), 0)
+    T_gt = gt_centred(box_seq, box_object, 0)
+    assert rot_err_deg(res.T_cam_obj[:3, :3], T_gt[:3, :3], box_symmetries) < 15
+    assert abs(res.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.05 * T_gt[2, 3]
+    assert np.linalg.norm(res.T_cam_obj[:2, 3] - T_gt[:2, 3]) < 0.02
+    assert res.hypotheses == reg.settings.candidates and len(res.pool) == res.hypotheses
+    # before any network, each rotation sits at the depth its own silhouette implies: the true rotation's
+    # is the true depth, within the bank's view spacing
+    z = reg.area_depths(_first(box_seq), 0, T_gt[None, :3, :3])[0]
+    assert abs(z - T_gt[2, 3]) < 0.06 * T_gt[2, 3]
 
 
 @pytest.mark.slow
@@ -66,3 +81,4 @@ def test_bad_masks_are_refused(estimator, box_seq):
         Observation(rgb, box_seq.K, mask=np.ones((240, 320), bool))
     with pytest.raises(ValueError, match="register method"):
         RegisterSettings(method="sideways")
+    assert issubclass(RegistrationError, RgbtrackError)  # so an entry point ends it in one line

@@ -8,7 +8,7 @@ from rgbtrack.cli import SHIPPED_BUNDLE
 from rgbtrack.data.objects import load_object
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.register import Registrar
-from rgbtrack.infer.scale import scale_binary_search, scale_from_distance, scale_from_size
+from rgbtrack.infer.scale import scale_binary_search, scale_from_depth, scale_from_distance, scale_from_size
 from tests.infer.conftest import gt_centred
 
 
@@ -21,6 +21,10 @@ def test_scale_recovered_for_a_mesh_scaled_wrongly(box_seq, box_object, estimato
     obs = Observation(box_seq.rgb(0), box_seq.K, mask=box_seq.mask(0), depth=box_seq.depth(0))
     res = scale_binary_search(reg, obs, 0)
     assert res.scale == pytest.approx(1 / wrong, rel=0.1), res.trials
+    # the default's one-dimensional answer: an RGB registration (template candidates, each at its own
+    # depth) fixes the rotation and ray; the depths' ratio is the scale
+    one = scale_from_depth(Registrar(est), obs, 0)
+    assert one.scale == pytest.approx(1 / wrong, rel=0.05), one.trials
     z_gt = gt_centred(box_seq, box_object, 0)[2, 3]
     rgb_only = scale_from_distance(reg, Observation(obs.rgb, obs.K, mask=obs.mask), 0, distance=z_gt)
     assert rgb_only.scale == pytest.approx(1 / wrong, rel=0.1)
@@ -31,7 +35,8 @@ def test_scale_recovered_for_a_mesh_scaled_wrongly(box_seq, box_object, estimato
 
 def test_scale_errors(estimator, box_seq):
     obs = Observation(box_seq.rgb(0), box_seq.K, mask=box_seq.mask(0))
-    with pytest.raises(ValueError, match="needs valid depth"):
-        scale_binary_search(Registrar(estimator), obs, 0)
+    for search in (scale_binary_search, scale_from_depth):
+        with pytest.raises(ValueError, match="needs valid depth"):
+            search(Registrar(estimator), obs, 0)
     with pytest.raises(ValueError, match="diameters must be > 0"):
         scale_from_size(0.0, 0.1)

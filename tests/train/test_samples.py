@@ -1,4 +1,5 @@
-"""Scorer groups made as registration makes them: grid rotations at a trial depth, refined, labelled by pose error."""
+"""Scorer groups made as registration makes them (grid rotations at a trial depth; the template matcher's
+candidates and depth negatives), refined, labelled by pose error."""
 
 from __future__ import annotations
 
@@ -6,10 +7,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.cli import builtin_object
+from rgbtrack.data.objects import load_object
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.geometry.se3 import rotation_angle
-from rgbtrack.train.samples import HypothesisSpec, grid_hypotheses, positives
+from rgbtrack.render import make_renderer
+from rgbtrack.render.templates import template_bank
+from rgbtrack.train.samples import HypothesisSpec, grid_hypotheses, positives, template_hypotheses
 
 GRID = dict(group_size=12, n_pos=1, n_near=3, positive_deg=15.0, depth_std=0.1, refine_iterations=1,
             pos_trans_frac=0.25, source="grid")
@@ -84,3 +89,30 @@ def test_grid_groups_need_what_they_use():
     with pytest.raises(ValueError, match="mask"):
         grid_hypotheses(_truth(), np.eye(4)[None], empty, K, np.random.default_rng(0), HypothesisSpec(**GRID),
                         lambda T: T)
+
+
+def test_template_groups_are_the_matchers_candidates_and_depth_negatives(tmp_path):
+    obj = load_object(builtin_object("box"), units="m")
+    r = make_renderer("mujoco")
+    r.set_meshes([obj.mesh])
+    bank = template_bank(r, 0, obj.mesh, obj.radius, 2, 48, cache=tmp_path)
+    spec = HypothesisSpec(group_size=10, n_depth=3, positive_deg=15.0, depth_std=0.1, refine_iterations=1,
+                          pos_trans_frac=0.25, source="templates")
+    T_gt = _truth(3)
+    mask = r.render_poses(0, T_gt[None], K, 640, 480).depth[0] > 0
+    seen = []
+    out = template_hypotheses(T_gt, np.eye(4)[None], mask, K, np.random.default_rng(0), spec,
+                              lambda T: seen.append(T.copy()) or T, bank)
+    (T_in,) = seen
+    assert out.shape == (10, 4, 4) and {x.tobytes() for x in out} == {x.tobytes() for x in T_in}
+    cands, wrong = T_in[:7], T_in[7:]
+    err = rotation_angle(cands[:, :3, :3], T_gt[:3, :3])
+    near = cands[np.argmin(err)]
+    assert np.rad2deg(err.min()) < 15  # a candidate near the truth: the group holds a positive
+    # the depth negatives: that candidate slid along its ray by exp(+-[0.2, 0.4])
+    assert np.allclose(wrong[:, :3, :3], near[:3, :3])
+    f = wrong[:, 2, 3] / near[2, 3]
+    assert np.all((np.abs(np.log(f)) >= 0.2 - 1e-9) & (np.abs(np.log(f)) <= 0.4 + 1e-9))
+    np.testing.assert_allclose(wrong[:, :3, 3] / f[:, None], np.broadcast_to(near[:3, 3], (3, 3)), atol=1e-9)
+    with pytest.raises(ValueError, match="n_depth"):
+        HypothesisSpec(**{**GRID, "source": "templates", "depth_std": 0.1})

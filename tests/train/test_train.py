@@ -310,18 +310,20 @@ def test_init_starts_a_run_from_another_runs_weights(tiny_data, tmp_path):
     assert missing.returncode != 0 and "not found" in missing.stderr and "Traceback" not in missing.stderr
 
 
-def test_scorer_trains_on_grid_groups_its_refiner_refined(tiny_runs, tiny_data, tmp_path):
-    """model.hypotheses.source=grid: the cache's groups are registration's grid rotations refined by
+@pytest.mark.parametrize("source", ["grid", "templates"])
+def test_scorer_trains_on_groups_its_refiner_refined(tiny_runs, tiny_data, tmp_path, source):
+    """model.hypotheses.source=grid|templates: the cache's groups are registration's hypotheses (grid
+    rotations at a trial depth, or the template matcher's candidates and depth negatives) refined by
     model.refiner (whose weights name the cache), labelled by rotation and translation error."""
     ref_dir = tiny_runs["refiner"][0]
-    out = tmp_path / "grid"
-    grid = ["model=scorer", "model.hypotheses.source=grid", "model.hypotheses.group_size=8"]
+    out = tmp_path / source
+    grid = ["model=scorer", f"model.hypotheses.source={source}", "model.hypotheses.group_size=8"]
     run_cli("train", *grid, f"model.refiner={ref_dir}", f"data={tiny_data}", f"out={out}", "train.max_steps=3",
             "train.batch_size=16", "train.val_every=3", *TINY)
     entry = load_bundle(out / "bundle.pt", require=("scorer",))["scorer"]
     assert {"top1_within_deg", "oracle"} <= set(entry.provenance["last_val"])
     (meta,) = (p for p in (tiny_data / "rgbtrack_cache").glob("*/meta.json")
-               if json.loads(p.read_text())["spec"]["hypotheses"]["source"] == "grid")
+               if json.loads(p.read_text())["spec"]["hypotheses"]["source"] == source)
     refiner = load_bundle(ref_dir, require=("refiner",))["refiner"]
     assert json.loads(meta.read_text())["spec"]["refiner"] == weights_digest(refiner.state_dict)
     cache = load_cache(meta.parent)

@@ -1,0 +1,3 @@
+# The shipped demo bottle alone (rgbtrack/assets/objects/bottle): textured, no symmetries
+builtin: [bottle]
+units: m
