@@ -122,7 +122,7 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
         "last", False, 0, "prediction", 1.0, "refined", 0, True, "zero")
     assert paper.kf.r_depth_rel is None  # isotropic measurement noise
     default = pipeline.build_tracker(cfg, inp, est, "rgbtrack")
-    assert default.registrar.settings.method == "area_search" and default.settings.start == "prediction"
+    assert default.registrar.settings.method == "templates" and default.settings.start == "prediction"
     assert default.settings.coast_z_damping < 1.0 and not default.settings.mask_prior
     assert default.settings.area_depth and default.kf.r_depth_rel > 0
     assert default.settings.recovery_depth == "prediction"

@@ -29,7 +29,8 @@ class _Objects(list):
 
 
 class _FakeEstimator:
-    """No networks: refine leaves the hypotheses, score prefers the first, every silhouette matches the mask."""
+    """No networks: refine leaves the hypotheses, score prefers the first, every silhouette matches the mask
+    (and every view of the template bank has the same area)."""
 
     def __init__(self, symmetries):
         self.objects = _Objects(symmetries)
@@ -44,6 +45,9 @@ class _FakeEstimator:
 
     def silhouettes(self, obs, obj, T):
         return SimpleNamespace(area=np.full(len(T), float(obs.mask.sum())))
+
+    def contour_model(self, obj, views, points):
+        return SimpleNamespace(area_1m=lambda R: np.full(len(R), 0.01))
 
 
 def _symmetries():
