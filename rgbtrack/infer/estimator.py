@@ -89,11 +89,16 @@ class Silhouettes:
     A: np.ndarray
     depth: np.ndarray
 
+    def _to_image(self, i: int, crop: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+        return cv2.warpAffine(crop, self.A[i][:2], (hw[1], hw[0]), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+
     def image_mask(self, i: int, hw: tuple[int, int]) -> np.ndarray:
         """Silhouette i as a (H, W) bool image mask."""
-        m = cv2.warpAffine(self.crop[i].astype(np.uint8), self.A[i][:2], (hw[1], hw[0]),
-                           flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
-        return m > 0
+        return self._to_image(i, self.crop[i].astype(np.uint8), hw) > 0
+
+    def image_depth(self, i: int, hw: tuple[int, int]) -> np.ndarray:
+        """Render i's depth as a (H, W) float32 image, metres (0 outside the silhouette)."""
+        return self._to_image(i, self.depth[i].astype(np.float32), hw)
 
 
 log = logging.getLogger("rgbtrack.infer")

@@ -37,7 +37,7 @@ from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
 from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
-from rgbtrack.render.templates import ContourModel, SilhouetteCandidates, match_silhouette
+from rgbtrack.render.templates import ContourModel, SilhouetteCandidates, area_depth, match_silhouette
 
 METHODS = ("templates", "area_search", "binary_search", "depth_sampling")
 
@@ -172,9 +172,10 @@ class Registrar:
     def area_depths(self, obs: Observation, obj: int, R: np.ndarray) -> np.ndarray:
         """(N,) the depth at which each rotation R (N, 3, 3), centred on the mask's ray, draws a silhouette of
         the mask's area (areas at 1 m from the template bank, in-plane invariant), clipped to z_range."""
-        K = obs.K
-        a = self.bank(obj).area_1m(R) * K[0, 0] * K[1, 1]
-        return np.clip(np.sqrt(a / mask_stats(obs.mask).area), *self.settings.z_range)
+        m = mask_stats(obs.mask)
+        ray = np.linalg.solve(obs.K, np.array([*m.centre, 1.0]))
+        z = area_depth(self.bank(obj).area_1m(R), m.area, obs.K, ray / np.linalg.norm(ray))
+        return np.clip(z, *self.settings.z_range)
 
     def candidates(self, obs: Observation, obj: int, n: int | None = None) -> SilhouetteCandidates:
         """The ``n`` (default ``candidates``) best template matches of the mask (``match_silhouette``)."""

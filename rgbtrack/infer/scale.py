@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from rgbtrack.infer.estimator import Observation, mask_stats
@@ -91,10 +90,7 @@ def scale_from_depth(registrar: Registrar, obs: Observation, obj: int) -> ScaleR
     z_obs = obs.depth
     rgb_only = Observation(obs.rgb, obs.K, mask=obs.mask, source=obs.source)
     reg = registrar(rgb_only, obj)
-    sil = registrar.est.silhouettes(rgb_only, obj, reg.T_cam_obj[None])
-    H, W = obs.hw
-    rendered = cv2.warpAffine(sil.depth[0].astype(np.float32), sil.A[0][:2], (W, H),
-                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    rendered = registrar.est.silhouettes(rgb_only, obj, reg.T_cam_obj[None]).image_depth(0, obs.hw)
     both = obs.mask & (rendered > 0) & (z_obs > 0.001)
     if not both.any():
         raise RegistrationError(f"{obs.source}: the registered pose does not cover the mask; no scale from depth")

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.rotations import icosphere_views, view_rotation
+from rgbtrack.geometry.rotations import cluster_rotations, icosphere_views, view_rotation
 from rgbtrack.geometry.se3 import make_T
 
 log = logging.getLogger(__name__)
@@ -208,16 +208,12 @@ class SilhouetteCandidates:
     cost: np.ndarray
 
 
-def _ray_rotation(d: np.ndarray) -> np.ndarray:
-    """(3, 3) the smallest rotation taking the optical axis (0, 0, 1) onto the unit vector d (3,)."""
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, d)
-    s, c = np.linalg.norm(axis), float(d @ z)
-    if s < 1e-12:
-        return np.eye(3)
-    k = axis / s
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * Kx + (1 - c) * Kx @ Kx
+def area_depth(area_1m: np.ndarray, area_px: float, K: np.ndarray, ray: np.ndarray) -> np.ndarray:
+    """Depths (...) at which silhouettes of area_1m (..., normalised units at 1 m) cover ``area_px`` pixels
+    of a mask seen along the unit ray (3,) of camera K (3, 3): the mask's area is mapped into the virtual
+    camera that looks down the ray (a pixel there is ray_z^3 times smaller), where area ~ 1/z^2."""
+    area_n = area_px * np.linalg.det(np.linalg.inv(K)[:2, :2]) * ray[2] ** 3
+    return np.sqrt(np.asarray(area_1m) / area_n)
 
 
 def _fill(shape: tuple[int, int], uv: np.ndarray, loop: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -249,12 +245,10 @@ def match_silhouette(model: ContourModel, mask: np.ndarray, K: np.ndarray, inpla
         raise ValueError("match_silhouette: the mask is empty")
     area_px = mom["m00"]
     c_px = np.array([mom["m10"] / area_px, mom["m01"] / area_px])
-    Kinv = np.linalg.inv(K)
-    d = Kinv @ np.array([c_px[0], c_px[1], 1.0])
+    d = np.linalg.solve(K, np.array([c_px[0], c_px[1], 1.0]))
     d /= np.linalg.norm(d)
-    R_ray = _ray_rotation(d)
-    area_n = area_px * np.linalg.det(Kinv[:2, :2]) * d[2] ** 3  # the mask's area in the virtual camera
-    z = np.clip(np.sqrt(model.area / area_n), *z_range)  # (V,) each view's own depth
+    R_ray = Rotation.align_vectors(d[None], np.array([[0.0, 0.0, 1.0]]))[0].as_matrix()  # optical axis -> d
+    z = np.clip(area_depth(model.area, area_px, K, d), *z_range)  # (V,) each view's own depth
 
     # Contour points of each view at its depth, centroid on the axis, projected in the virtual camera.
     R_v = model.R_views
@@ -313,16 +307,5 @@ def match_silhouette(model: ContourModel, mask: np.ndarray, K: np.ndarray, inpla
     t = np.einsum("ij,njk,nk->ni", R_ray, Rz, t_v[vs])
     order = np.argsort(cost)
     sym = np.eye(3)[None] if sym_R is None else np.asarray(sym_R, np.float64)
-    max_trace = 1.0 + 2.0 * np.cos(np.deg2rad(min_sep_deg))
-    kept: list[int] = []
-    for i in order:
-        if kept:
-            # trace(R_i^T R_j S) > max_trace  <=>  within min_sep_deg up to the symmetry S
-            tr = np.einsum("ij,kjl,slm->ksim", R[i].T, R[kept], sym).trace(axis1=-2, axis2=-1)
-            if (tr > max_trace).any():
-                continue
-        kept.append(int(i))
-        if len(kept) == top:
-            break
-    kept = np.array(kept)
+    kept = order[cluster_rotations(R[order], sym, np.deg2rad(min_sep_deg))[:top]]
     return SilhouetteCandidates(make_T(R[kept], t[kept]), chamfer[kept], iou[kept], cost[kept])

@@ -33,7 +33,7 @@ from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import weights_digest
 from rgbtrack.models.crops import crop_pairs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
-from rgbtrack.render.templates import ContourModel, match_silhouette, template_bank
+from rgbtrack.render.templates import ContourModel, bank_key, match_silhouette, template_bank
 from rgbtrack.train.perturb import (
     closest_symmetric,
     perturb_poses,
@@ -48,6 +48,7 @@ CACHE_DIR = "rgbtrack_cache"
 # 4: scorer groups from the refined grid (HypothesisSpec.source), labels that may count translation
 CACHE_VERSION = 4
 _REGISTER = yaml_defaults("track.yaml", "register")  # the template bank registration matches
+_BANKS: dict[str, ContourModel] = {}  # bank_key -> the banks this process has read
 
 
 class TrainDataError(RgbtrackError):
@@ -212,8 +213,11 @@ def registration_hypotheses(spec: HypothesisSpec, T_gt: np.ndarray, symmetries: 
     register node sets it)."""
     if spec.source == "grid":
         return grid_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine)
-    bank = template_bank(renderer, mesh_id, mesh, radius, _REGISTER["bank_views"], _REGISTER["bank_points"])
-    return template_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine, bank)
+    views, points = _REGISTER["bank_views"], _REGISTER["bank_points"]
+    key = bank_key(mesh.vertices, mesh.faces, views, points)
+    if key not in _BANKS:  # read once per mesh and process, not once per training item
+        _BANKS[key] = template_bank(renderer, mesh_id, mesh, radius, views, points)
+    return template_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine, _BANKS[key])
 
 
 def positives(T_hyp: np.ndarray, T_gt: np.ndarray, symmetries: np.ndarray, diameter: float,
