@@ -5,3 +5,13 @@
 import rgbtrack.render.egl  # noqa: F401
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # The public tracker (``rgbtrack.Tracker``), imported on first use: python -m rgbtrack.gen_data needs
+    # no networks.
+    if name in ("Tracker", "TrackResult"):
+        from rgbtrack.infer import session
+
+        return getattr(session, name)
+    raise AttributeError(f"module 'rgbtrack' has no attribute {name!r}")

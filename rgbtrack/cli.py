@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rgbtrack.config import CONF_DIR
+from rgbtrack.config import compose  # noqa: F401  (scripts compose configs through the cli)
 from rgbtrack.errors import RgbtrackError
 
 ASSET_OBJECTS = Path(__file__).resolve().parent / "assets" / "objects"
@@ -19,15 +19,6 @@ def builtin_object(name: str) -> Path:
         known = sorted(p.name for p in ASSET_OBJECTS.iterdir() if p.is_dir()) if ASSET_OBJECTS.is_dir() else []
         raise RgbtrackError(f"no shipped object {name!r} (have: {', '.join(known)})")
     return path
-
-
-def compose(name: str, overrides: list[str]):
-    """The config ``python -m rgbtrack.<name>`` would see with these overrides (Hydra's compose API)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose(config_name=name, overrides=overrides)
 
 
 def split_keys(argv: list[str], defaults: dict[str, str]) -> tuple[dict[str, str], list[str]]:

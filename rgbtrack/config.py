@@ -39,10 +39,13 @@ def conf_defaults(rel: str, key: str = "") -> dict:
     return dict(node)
 
 
-def yaml_defaults(rel: str, key: str) -> dict:
-    """``conf_defaults`` with lists as tuples: the defaults of a settings class that is also built without Hydra
-    (``field(default=...)`` takes no lists), read from the YAML, so that is where they live."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in conf_defaults(rel, key).items()}
+def compose(name: str, overrides: list[str]):
+    """The config ``python -m rgbtrack.<name>`` would see with these overrides (Hydra's compose API)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name=name, overrides=overrides)
 
 
 def plain(node) -> Any:
@@ -132,7 +135,8 @@ def build(cls, node: Mapping | None = None, where: str = "", defaults: Mapping |
 
 
 class Configurable:
-    """Mixin for a settings dataclass whose defaults are the YAML node ``CONF = (file, dotted key)``."""
+    """Mixin for a settings dataclass whose defaults are the YAML node ``CONF = (file, dotted key)``; key ""
+    is the whole file, e.g. ``("trainer/cpu.yaml", "")`` for the option of a config group."""
 
     CONF: ClassVar[tuple[str, str]]
 
@@ -140,7 +144,14 @@ class Configurable:
     def from_config(cls, node: Mapping | None = None, **overrides):
         """The YAML defaults, updated by ``node`` and ``overrides`` (see ``build``)."""
         rel, key = cls.CONF
-        return build(cls, node, where=key, defaults=conf_defaults(rel, key), **overrides)
+        return build(cls, node, where=key or _group(rel), defaults=conf_defaults(rel, key), **overrides)
+
+
+def _group(rel: str) -> str:
+    """Where a config group's file lands in the composed config: ``trainer/cpu.yaml`` -> ``trainer`` (so an
+    error names ``trainer.precision``, the key a user sets); "" for a top-level file."""
+    parent = Path(rel).parent.as_posix()
+    return "" if parent == "." else parent.replace("/", ".")
 
 
 def value(cfg: Mapping, key: str, annotation: Any):

@@ -17,7 +17,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from rgbtrack.cli import builtin_object
-from rgbtrack.config import CONF_DIR, build, plain, value
+from rgbtrack.config import CONF_DIR, plain, value
 from rgbtrack.data.synth.job import GenJob, run
 from rgbtrack.data.synth.scenes import SceneConfig
 from rgbtrack.errors import main_guard
@@ -36,7 +36,7 @@ def job_from_config(cfg: DictConfig) -> GenJob:
         workers=value(cfg, "workers", int), shard=value(cfg, "shard", int), num_shards=value(cfg, "num_shards", int),
         mode=str(cfg.mode), renderer=str(cfg.renderer.backend), renderer_args=plain(cfg.renderer.args),
         backgrounds=None if cfg.backgrounds is None else Path(cfg.backgrounds), rgb_ext=str(cfg.rgb_ext),
-        scene=build(SceneConfig, cfg.scene, where="scene"), progress=value(cfg, "progress", bool),
+        scene=SceneConfig.from_config(cfg.scene), progress=value(cfg, "progress", bool),
     )
 
 

@@ -10,8 +10,9 @@ report folder.
    the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, pyrender with MSAA
    and shadows), in OUT/data/KEY_seedS_RENDERER; and a copy of each sequence whose mesh is scaled by 3 (a CAD
    model of the wrong scale).
-2. rgbtrack.track runs RGBTrack (RGB only), "+ depth", "last depth" and "no recovery" on the sequences,
-   and on the scaled copies without and with scale recovery (first-frame depth, the paper's search).
+2. rgbtrack.track runs RGBTrack (RGB only), the paper's method as written and "no recovery" on the
+   sequences, and on the scaled copies without and with scale recovery (first-frame depth). The paper's
+   "+ depth" and "last depth" rows are not run: no bundle here was trained with depth input.
 3. rgbtrack.eval writes metrics.json, the tracking / recovery / scale tables (Markdown, CSV) and the
    error-over-frames plots of each set into OUT/report/KEY; OUT/report/table_heldout.md has ADD-S AUC per
    method in three columns (same pool | new pool | other renderer).
@@ -36,8 +37,7 @@ WRONG_SCALE = 3.0
 # method -> (track overrides, on the scaled copies?)
 METHODS = {
     "rgbtrack": (["mode=rgbtrack"], False),
-    "depth": (["mode=depth"], False),
-    "last_depth": (["mode=last_depth"], False),
+    "paper": (["mode=paper"], False),
     "no_recovery": (["mode=no_recovery"], False),
     "scale3_unrecovered": (["mode=rgbtrack"], True),
     "scale3_recovered": (["mode=rgbtrack", "scale.mode=depth"], True),

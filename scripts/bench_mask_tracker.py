@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from rgbtrack.cli import SHIPPED_BUNDLE, compose
+from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.bop import BopDataset, scene_dir
 from rgbtrack.data.demo_layout import DemoSequence
 from rgbtrack.data.layouts import BOP_PATHS, GEN_PATHS, GEN_SPLIT, TrackOutput
@@ -47,8 +47,9 @@ from rgbtrack.eval.heldout import make_sequence_sets
 from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.pose_error import adds
 from rgbtrack.infer.mask_tracker import ColorMaskTracker, make_mask_tracker
-from rgbtrack.infer.pipeline import build_estimator, build_tracker
+from rgbtrack.infer.pipeline import build_estimator
 from rgbtrack.infer.pipeline import run_sequence as track_sequence
+from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 from rgbtrack.models.bundle import load_bundle
 from rgbtrack.models.segmenter import Segmenter
@@ -60,22 +61,19 @@ UNSEEN_FRAMES = 3  # frames unseen before a reappearance counts as one
 
 def _args(argv: list[str]) -> tuple[dict, dict]:
     """key=value arguments -> (script settings, ColorMaskTracker keyword arguments)."""
-    args = {"seqs": None, "sets": None, "bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
-            "other_renderer": "", "scene": "", "object_set": "box", "prior": "none", "shift": "0", "threads": "2",
-            "verbose": "0", "kind": "auto", "losses": "0"}
+    args, rest = split_keys(argv, {"seqs": "", "sets": "", "bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences",
+                                   "n": "2", "other_renderer": "", "scene": "", "object_set": "box", "prior": "none",
+                                   "shift": "0", "threads": "2", "verbose": "0", "kind": "auto", "losses": "0"})
     kwargs = {}
     params = inspect.signature(ColorMaskTracker).parameters
-    for a in argv:
+    for a in rest:
         k, _, v = a.partition("=")
-        if k in params:
-            default = params[k].default
-            kwargs[k] = tuple(type(default[0])(x) for x in v.split(",")) if isinstance(default, tuple) \
-                else type(default)(v)
-        elif k in args:
-            args[k] = v
-        else:
+        if k not in params:
             raise SystemExit(f"unknown argument {k!r}\n{__doc__}")
-    if (args["seqs"] is None) == (args["sets"] is None) or args["prior"] not in ("none", "amodal"):
+        default = params[k].default
+        kwargs[k] = tuple(type(default[0])(x) for x in v.split(",")) if isinstance(default, tuple) \
+            else type(default)(v)
+    if bool(args["seqs"]) == bool(args["sets"]) or args["prior"] not in ("none", "amodal"):
         raise SystemExit(__doc__)
     return args, kwargs
 
@@ -127,11 +125,11 @@ def false_losses(seq_dir: Path, gt_dir: Path, args: dict) -> tuple[int, int, int
     cfg = compose("track", [f"seq={seq_dir}", f"bundle={args['bundle']}", "out=unused", "units=m", "progress=false",
                             f"mask_tracker.kind={args['kind']}"])
     inp = open_input(seq_dir, units="m")
-    est = build_estimator(cfg, inp)
-    tracker = build_tracker(cfg, inp, est, "rgbtrack")
+    tracker = Tracker(cfg, build_estimator(cfg, inp.objects), inp.K)
     seq = DemoSequence(seq_dir)
-    pts = tracker.model.model_points()
-    d = tracker.model.diameter
+    model = tracker.est.objects[0]
+    pts = model.model_points()
+    d = model.diameter
     counts = [0, 0, 0, 0]
 
     def on_frame(i, res, tr):
@@ -147,7 +145,7 @@ def false_losses(seq_dir: Path, gt_dir: Path, args: dict) -> tuple[int, int, int
             counts[0] += good and failed
 
     with tempfile.TemporaryDirectory() as tmp:
-        track_sequence(tracker, inp, TrackOutput.create(Path(tmp) / "out"), False, progress=False, on_frame=on_frame)
+        track_sequence(tracker, inp, TrackOutput.create(Path(tmp) / "out"), progress=False, on_frame=on_frame)
     return tuple(counts)
 
 
@@ -207,7 +205,7 @@ def main(argv: list[str]) -> None:
     make = tracker_factory(args, kwargs)
     print(f"2D tracker: {kind_of(make)}, {args['threads']} threads, "
           f"CPU {torch.backends.cpu.get_cpu_capability()}")
-    if args["seqs"] is not None:
+    if args["seqs"]:
         score_folder(Path(args["seqs"]), args, make)
         return
     _, made = make_sequence_sets(args["sets"], args["bundle"], Path(args["data"]), n=int(args["n"]),

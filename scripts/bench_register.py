@@ -45,7 +45,7 @@ def frame_zero(seq_dir: Path):
 def run_method(cfg, seq_dirs: list[Path], method: str) -> dict:
     """Registers every first frame with ``register.method=method``; -> per-frame errors and seconds."""
     inp = open_input(seq_dirs[0], units="m")
-    est = build_estimator(cfg, inp)
+    est = build_estimator(cfg, inp.objects)
     obj = est.objects[0]
     pts = obj.model_points()
     cfg.register.method = method
@@ -55,7 +55,7 @@ def run_method(cfg, seq_dirs: list[Path], method: str) -> dict:
     bank_s = time.perf_counter() - t
     secs, errs, rots, oracle = [], [], [], []
     for i, (seq, rgb, gt) in enumerate([frames[0], *frames]):
-        tracker = build_tracker(cfg, seq, est, "rgbtrack")
+        tracker = build_tracker(cfg, est, seq.K, rgb.shape[:2])
         t = time.perf_counter()
         res = tracker.register(rgb, seq.first_mask)
         dt = time.perf_counter() - t

@@ -19,7 +19,7 @@ import numpy as np
 
 def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
     from rgbtrack.cli import builtin_object
-    from rgbtrack.config import build, conf_defaults
+    from rgbtrack.config import conf_defaults
     from rgbtrack.data.objects import load_object
     from rgbtrack.data.synth.assets import build_pool
     from rgbtrack.data.synth.scenes import SceneConfig, scene_rng, training_scene
@@ -28,7 +28,7 @@ def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
 
     objects = [load_object(builtin_object(n), units="m") for n in ("box", "can", "bottle")]
     pool = build_pool(objects, np.random.default_rng(0))
-    cfg = build(SceneConfig, conf_defaults("scene/default.yaml"), where="scene")
+    cfg = SceneConfig.from_config()
     frames = []
     scene = 0
     while len(frames) < n_frames:

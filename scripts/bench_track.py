@@ -21,22 +21,24 @@ import torch
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.layouts import GEN_PATHS
-from rgbtrack.infer.pipeline import build_estimator, build_tracker
+from rgbtrack.infer.pipeline import build_estimator
+from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 
-STAGES = ("filter", "render", "mask_tracker", "networks", "checks", "recovery")
+STAGES = ("filter", "render", "mask_tracker", "networks", "features", "contour", "checks", "recovery")
 
 
-def run_mode(cfg, inp, frames, est, mode):
-    tracker = build_tracker(cfg, inp, est, mode)
+def run_mode(cfg, inp, frames, est):
+    """The public tracker over the decoded frames, as a camera loop runs it."""
+    tracker = Tracker(cfg, est, inp.K)
     t0 = time.perf_counter()
-    tracker.register(frames[0], inp.first_mask)
+    tracker.start(frames[0], inp.first_mask)
     register_s = time.perf_counter() - t0
     results, t_frames = [], []
     t_all = time.perf_counter()
     for rgb in frames[1:]:
         t = time.perf_counter()
-        results.append(tracker.track(rgb))
+        results.append(tracker.step(rgb).details)
         t_frames.append(time.perf_counter() - t)
     wall = time.perf_counter() - t_all
     per_state = {}
@@ -57,18 +59,20 @@ def main(argv):
             subprocess.run([sys.executable, "-m", "rgbtrack.gen_data", "n=1", "mode=sequence", "object_set=box",
                             f"out={tmp}/data", "progress=false"], check=True, stdout=subprocess.DEVNULL)
             seq = f"{tmp}/data/{GEN_PATHS['sequence'].format(scene_id=0)}"
-        cfg = compose("track", [f"seq={seq}", f"bundle={args['bundle']}", f"out={tmp}/out", *overrides])
+        cfgs = {mode: compose("track", [f"seq={seq}", f"bundle={args['bundle']}", f"out={tmp}/out", f"mode={mode}",
+                                        *overrides]) for mode in ("no_recovery", "rgbtrack")}
+        cfg = cfgs["rgbtrack"]
         inp = open_input(seq, units="m" if not args["seq"] else str(cfg.units), obj_id=int(cfg.obj_id),
                          mesh=cfg.mesh)
         frames = [inp.rgb(i) for i in range(len(inp))]
-        est = build_estimator(cfg, inp)
+        est = build_estimator(cfg, inp.objects)
         h, w = frames[0].shape[:2]
         print(f"{len(frames)} frames {w}x{h}, {torch.get_num_threads()} torch threads, "
               f"CPU {torch.backends.cpu.get_cpu_capability()}, networks in {est.refiner.precision}, "
               f"batch {est.refiner.batch_size}, bundle {args['bundle']}")
         out = {}
-        for mode in ("no_recovery", "rgbtrack"):
-            r = out[mode] = run_mode(cfg, inp, frames, est, mode)
+        for mode, c in cfgs.items():
+            r = out[mode] = run_mode(c, inp, frames, est)
             states = ", ".join(f"{k} {n} frames {n / s:.1f} fps" for k, (n, s) in r["per_state"].items())
             stages = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_ms"].items() if v > 0)
             print(f"{mode}: {r['fps']:.1f} fps ({states}); ms per frame: {stages}; register {r['register_s']:.2f} s")

@@ -80,9 +80,9 @@ def main(argv: list[str]) -> None:
     t0 = time.perf_counter()
     cache = load_cache(cache_dir)
     load_s = time.perf_counter() - t0
-    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer", distributed=False))
+    hw = init_distributed(Hardware.from_config(cfg.trainer, distributed=False))
     loop_steps = value(cfg.train, "max_steps", int)
-    loop = build(LoopSettings, cfg.train, where="train", max_steps=10**6)
+    loop = LoopSettings.from_config(cfg.train, max_steps=10**6)
     augment = build(AugmentSpec, cfg.augment, where="augment")
     trainer = Trainer(task, net, cache, Path("unused"), loop, hw, augment, value(cfg, "seed", int), progress=False)
 

@@ -30,8 +30,8 @@ from rgbtrack.train.samples import build_cache, check_data_dir, load_cache
 
 
 def _losses(task, net, cache, cfg, steps: int, augment) -> np.ndarray:
-    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer", distributed=False))
-    loop = build(LoopSettings, cfg.train, where="train", max_steps=steps)
+    hw = init_distributed(Hardware.from_config(cfg.trainer, distributed=False))
+    loop = LoopSettings.from_config(cfg.train, max_steps=steps)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(task, net, cache, Path(tmp), loop, hw, augment, value(cfg, "seed", int), progress=False)
         return np.array([trainer.train_step()["loss"] for _ in range(steps)])

@@ -81,7 +81,7 @@ def main(argv: list[str]) -> None:
             inp = open_input(sd, units="m")
             if est is None:
                 cfg = compose("track", [f"seq={sd}", f"bundle={args['bundle']}", "out=unused", *overrides])
-                est, contour = build_estimator(cfg, inp), ContourRefiner()
+                est, contour = build_estimator(cfg, inp.objects), ContourRefiner()
                 reg = registrar(cfg, est)
                 model = est.contour_model(0, contour.settings.views, contour.settings.points)
                 obj, pts = est.objects[0], est.objects[0].model_points()

@@ -1,9 +1,9 @@
 """Tracking results on gen_data sequences of the box: ADD-S and ADD AUC and frames to recover after the
-occlusion, for the paper's method (mode=paper, the baseline row), the default mode, the default with each of
-its additions turned off ("-X") or an option turned on ("+X"), no recovery and untrained weights (``RUNS``;
-"last_depth" and "depth" on request), in one run, on the three sets of the held-out protocol
-(rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training seed, to show the gap), **new pool**
-(another seed, same renderer), **other renderer** (another seed, rendered by pyrender with MSAA and shadows).
+occlusion, for the paper's method as written (the baseline row), each addition on top of it ("+X", one row
+each, in order), the default, no recovery and untrained weights (``RUNS``), in one run, on the three sets of
+the held-out protocol (rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bundle's training seed, to show
+the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, rendered by pyrender
+with MSAA and shadows).
 
     python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [modes=rgbtrack,...] [out=FILE.json]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [scene=GROUP] [object_set=box]
@@ -31,31 +31,29 @@ from rgbtrack.errors import RgbtrackError, main_guard
 from rgbtrack.eval.heldout import EVAL_SETS, make_sequence_sets, three_column_table
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.geometry.masks import mask_iou
-from rgbtrack.infer.pipeline import MODES, build_estimator, build_tracker, run_sequence
+from rgbtrack.infer.pipeline import build_estimator, run_sequence
+from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 
-# name: (mode, untrained weights, track config overrides). "default - X" rows are the default mode with one of
-# its additions over the paper turned off: each one's worth is the default row's lead over it.
+# The paper as written: Algorithm 1, the regression refiner every frame from the last pose, the colour
+# 2D tracker, no contour or feature step, the paper's filter. Each row after it adds one piece, in the order
+# they were built; "rgbtrack" is the default (all of them, and the tracker's own additions: start from the
+# prediction, mask-area depth, damped coasting, an anisotropic filter).
+PAPER = ["mode=paper", "contour.use=false", "features.use=false", "mask_tracker.kind=color"]
+# name: (bundle: "regression" (the previous recipe's) or "" (the bundle= argument), untrained, overrides)
 RUNS = {
-    "paper": ("paper", False, []),
-    "rgbtrack": ("rgbtrack", False, []),
-    "-templates": ("rgbtrack", False, ["register.method=binary_search"]),
-    "-start_prediction": ("rgbtrack", False, ["track.start=last"]),
-    "-area_depth": ("rgbtrack", False, ["track.area_depth=false"]),
-    "-anisotropic": ("rgbtrack", False, ["kalman.r_depth_rel=null"]),
-    "-coast_damping": ("rgbtrack", False, ["track.coast_z_damping=1.0"]),
-    "-recovery_depth": ("rgbtrack", False, ["track.recovery_depth=prediction", "track.recovery_depth_rounds=0"]),
-    "+rotation_check": ("rgbtrack", False, ["track.rotation_check_every=10"]),
-    "+filtered_output": ("rgbtrack", False, ["track.output=filtered"]),
-    "no_recovery": ("no_recovery", False, []),
-    "untrained": ("rgbtrack", True, []),
-    "last_depth": ("last_depth", False, []),
-    "depth": ("depth", False, []),
+    "paper": ("regression", False, PAPER),
+    "+segmenter": ("regression", False, [*PAPER[:-1], "mask_tracker.kind=auto"]),
+    "+templates": ("regression", False, [*PAPER[:-1], "register.method=templates"]),
+    "+flow_refiner": ("", False, [*PAPER[:-1], "register.method=templates"]),
+    "+contour": ("", False, ["mode=paper", "register.method=templates"]),
+    "+on_demand": ("", False, ["mode=paper", "register.method=templates", "track.refiner=on_demand"]),
+    "rgbtrack": ("", False, []),
+    "no_recovery": ("", False, ["mode=no_recovery"]),
+    "untrained": ("", True, []),
 }
-# The default run: the paper, the default, one row per addition, no recovery, untrained. "last_depth" and
-# "depth" are left out: the shipped networks were trained on zero xyz only, so those rows would measure
-# feeding depth to a network that never saw it, not what the paper's ablation measured (docs/tracking.md).
-DEFAULT_RUNS = [k for k in RUNS if k not in ("last_depth", "depth")]
+DEFAULT_RUNS = list(RUNS)
+REGRESSION_BUNDLE = SHIPPED_BUNDLE.parent / "box_regression.pt"
 
 
 def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj) -> dict:
@@ -80,16 +78,17 @@ def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list
     gts = find_gt(data)
     results = {}
     for name in modes:
-        mode, untrained, run_overrides = RUNS[name]
+        which, untrained, run_overrides = RUNS[name]
+        b = str(REGRESSION_BUNDLE) if which == "regression" else bundle
         per_seq = []
         for sd in seq_dirs:
-            cfg = compose("track", [f"seq={sd}", f"bundle={bundle}", f"out={data}/tracks/{name}/{sd.name}",
-                                    f"untrained={untrained}", "units=m", "progress=false", *overrides,
-                                    *run_overrides])
+            cfg = compose("track", [f"seq={sd}", f"bundle={b}", f"out={data}/tracks/{name}/{sd.name}",
+                                    f"untrained={untrained}", "units=m", "progress=false", *run_overrides,
+                                    *overrides])
             inp = open_input(sd, units="m")
-            if untrained not in est_cache:
-                est_cache[untrained] = build_estimator(cfg, inp)
-            est = est_cache[untrained]
+            if (b, untrained) not in est_cache:
+                est_cache[(b, untrained)] = build_estimator(cfg, inp.objects)
+            est = est_cache[(b, untrained)]
             masks = []
 
             def collect(i, res, tracker, masks=masks):
@@ -97,8 +96,7 @@ def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list
 
             # overwrite: a rerun of the script tracks into the same folders again
             out = TrackOutput.create(Path(cfg.out), overwrite=True)
-            summary = run_sequence(build_tracker(cfg, inp, est, mode), inp, out, MODES[mode]["depth"],
-                                   progress=False, on_frame=collect)
+            summary = run_sequence(Tracker(cfg, est, inp.K), inp, out, progress=False, on_frame=collect)
             r = evaluate(gts[sd.name], Path(cfg.out), masks, ds, int(sd.name), est.objects[0])
             r.update({"fps": summary["fps"], "register_s": summary["register_s"]})
             per_seq.append(r)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rgbtrack.cli import split_keys
 from rgbtrack.data.io import read_image, write_image_atomic
 from rgbtrack.data.layouts import DEMO_PATHS, TrackOutput, image_files
 from rgbtrack.data.objects import load_object
@@ -34,18 +35,14 @@ THRESHOLDS = {"parts": (1.0, 1.0), "diverges": (10.0, 5.0)}  # (mm, deg) apart
 
 
 def _args(argv: list[str]) -> dict:
-    args = {"n": "3", "units": "m", "out": "runs/sensitivity", "overrides": []}
-    for a in argv:
-        k, sep, v = a.partition("=")
-        if sep and "." in k:  # a track config key (register.inplane=3): passed on to every run
-            args["overrides"].append(a)
-        elif not sep or k not in ("seq", "bundle", "n", "units", "out"):
-            raise RgbtrackError(f"track_sensitivity: unknown argument {a!r} (seq=, bundle=, n=, units=, out=, "
-                                "or a track config key like register.inplane=3)")
-        else:
-            args[k] = v
+    args, rest = split_keys(argv, {"seq": "", "bundle": "", "n": "3", "units": "m", "out": "runs/sensitivity"})
+    bad = [a for a in rest if "=" not in a or "." not in a.partition("=")[0]]
+    if bad:
+        raise RgbtrackError(f"track_sensitivity: unknown argument {bad[0]!r} (seq=, bundle=, n=, units=, out=, "
+                            "or a track config key like register.inplane=3)")
+    args["overrides"] = rest  # track config keys (register.inplane=3): passed on to every run
     for k in ("seq", "bundle"):
-        if k not in args:
+        if not args[k]:
             raise RgbtrackError(f"track_sensitivity: {k}= is required")
     return args
 

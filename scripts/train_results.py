@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from rgbtrack.cli import compose
+from rgbtrack.cli import compose, split_keys
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
@@ -51,17 +51,16 @@ from rgbtrack.eval.heldout import (
     three_column_table,
     training_pool,
 )
-from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.camera import poses_on_ray
 from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
-from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.contour import ContourRefiner, ContourSettings
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.register import Registrar
 from rgbtrack.models.bundle import build_net, load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer
-from rgbtrack.render import make_renderer
+from rgbtrack.render import renderer_from_config
 from rgbtrack.render.templates import build_contour_model
 from rgbtrack.train.build import hypotheses_from_config, task_from_config
 from rgbtrack.train.samples import DISTRIBUTIONS, list_instances, split_scenes
@@ -69,13 +68,12 @@ from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, po
 
 
 def _args(argv: list[str]) -> dict:
-    args = {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
-            "grid_depth": "registered", "out": "", "start": "bundle",
-            "n_heldout": "200", "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0",
-            "features": "0"}
-    for a in argv:
-        k, _, v = a.partition("=")
-        args[k] = v
+    args, rest = split_keys(argv, {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
+                                   "grid_depth": "registered", "out": "", "start": "bundle", "n_heldout": "200",
+                                   "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0",
+                                   "features": "0", "bundle": "", "data": ""})
+    if rest:
+        raise SystemExit(f"train_results: unknown argument {rest[0]!r}\n{__doc__}")
     return args
 
 
@@ -84,13 +82,11 @@ def _untrained(entry, seed: int = 0) -> torch.nn.Module:
     return build_net(entry.kind, entry.net).eval()
 
 
-def renderer_from_config(cfg: dict):
+def recorded_renderer(cfg: dict):
     """The renderer a bundle's recorded train config names: the ``renderer`` group ({backend, args}), or the
     plain backend name that configs recorded before the group existed hold."""
     r = cfg["renderer"]
-    if isinstance(r, str):
-        return make_renderer(r)
-    return make_renderer(str(r["backend"]), **(r.get("args") or {}))
+    return renderer_from_config({"backend": r} if isinstance(r, str) else r)
 
 
 def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: list[ValFrame], iterations: int,
@@ -116,8 +112,7 @@ def scorer_table(refiner: PoseRefiner, scorers: dict[str, PoseScorer], frames: l
                 obs = Observation(f.rgb, f.K, f.mask, source="held-out frame")
                 z = registrars[name](obs, f.mesh_id).T_cam_obj[2, 3]
             dz[name].append(abs(z - f.T_gt[2, 3]) * 1000.0)
-            t_guess = backproject(uv[None], np.array([z]), f.K)[0]
-            T = refiner.refine([f.target(make_T(R_grid, np.broadcast_to(t_guess, (len(R_grid), 3))), depth=False)],
+            T = refiner.refine([f.target(poses_on_ray(R_grid, uv, z, f.K), depth=False)],
                                iterations)[0]
             rot = np.array([pose_errors(Ti, f)[1] for Ti in T])
             picks[name].append(rot[int(np.argmax(sc.score(f.target(T, depth=False))))])
@@ -285,7 +280,7 @@ def main(argv: list[str]) -> None:
         d = make_eval_set(k, pool, root, mode="train", n=int(args["n_heldout"]), gen_args=gen_args_like(manifest),
                           renderer=(args["other_renderer"] or None) if k == "other_renderer" else None)
         folders[k] = (d.path, None, d.header)
-    renderer = renderer_from_config(cfg)
+    renderer = recorded_renderer(cfg)
     er, es = entries["refiner"], entries["scorer"]
     nets = {"refiner": {"trained": er.build(), "untrained": _untrained(er)},
             "scorer": {"trained": es.build(), "untrained": _untrained(es)}}

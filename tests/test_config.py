@@ -9,6 +9,8 @@ import pytest
 from rgbtrack.cli import compose
 from rgbtrack.config import build, conf_defaults
 from rgbtrack.errors import ConfigError
+from rgbtrack.infer.contour import ContourSettings
+from rgbtrack.infer.features import FeatureSettings
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.register import RegisterSettings
 from rgbtrack.infer.state import LossThresholds
@@ -17,19 +19,28 @@ from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.build import hypotheses_from_config
 
 
-@pytest.mark.parametrize("cls, node", [(RegisterSettings, "register"), (TrackSettings, "track"),
-                                       (LossThresholds, "thresholds")])
-def test_settings_built_without_hydra_have_the_yaml_defaults(cls, node):
-    """A class built in plain Python (tests, scripts) and one built from the composed config agree."""
+@pytest.mark.parametrize("cls", [RegisterSettings, TrackSettings, LossThresholds, ContourSettings, FeatureSettings])
+def test_settings_have_no_python_defaults_and_are_built_from_their_yaml_node(cls):
+    """One rule for defaults: a settings class declares no default of its own; from_config() reads its YAML
+    node, and the composed config (mode included) builds the same object."""
+    assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+               for f in dataclasses.fields(cls) if f.init), cls
+    node = cls.CONF[1]
     cfg = compose("track", ["seq=x", "bundle=x", "out=x"])
-    from_yaml = build(cls, cfg[node], where=node, **({"input": "zero", "recovery": True} if cls is TrackSettings
-                                                      else {}))
-    assert cls() == from_yaml
-    assert {f.name for f in dataclasses.fields(cls)} >= set(conf_defaults("track.yaml", node))
+    assert cls.from_config() == cls.from_config(cfg[node])
+    assert {f.name for f in dataclasses.fields(cls) if f.init} == set(conf_defaults("track.yaml", node))
+
+
+def test_the_paper_mode_is_a_yaml_file_of_changes():
+    paper = compose("track", ["mode=paper"])
+    assert TrackSettings.from_config(paper.track).start == "last"
+    assert RegisterSettings.from_config(paper.register).method == "binary_search"
+    assert compose("track", ["mode=paper", "track.start=prediction"]).track.start == "prediction"  # the CLI wins
+    assert compose("gen_data", ["mode=sequence"]).mode == "sequence"  # gen_data's mode= stays a value
 
 
 def test_kalman_defaults_are_the_yaml_node():
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     for k, v in conf_defaults("track.yaml", "kalman").items():
         assert getattr(kf, k) == pytest.approx(v), k
 
@@ -56,4 +67,4 @@ def test_build_converts_and_names_the_key():
     with pytest.raises(ConfigError, match=r"^augment.p_colour: unknown key"):
         build(AugmentSpec, {**cfg.augment, "p_colour": 1}, where="augment")
     with pytest.raises(ConfigError, match=r"^register: register z_range must be 0 < z_min < z_max"):
-        build(RegisterSettings, {"z_range": [2.0, 1.0]}, where="register")
+        RegisterSettings.from_config({"z_range": [2.0, 1.0]})

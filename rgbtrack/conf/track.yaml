@@ -1,11 +1,12 @@
-# python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=m|cm|mm|auto] [mode=rgbtrack|paper|last_depth|no_recovery|depth]
+# python -m rgbtrack.track seq=DIR bundle=FILE out=OUTDIR [units=m|cm|mm|auto] [mode=rgbtrack|paper|no_recovery]
 #   seq: a FoundationPose demo folder (rgb/, masks/000000.png, cam_K.txt, mesh/*.obj, optional depth/), a video file
 #        (.mp4/.avi/.mov/.mkv: give mask=, cam_K= and mesh=)
 #        or a BOP scene folder (DATASET/SPLIT/SCENE; obj_id picks the object, its first-frame mask is used)
 defaults:
+  - _self_           # first: the mode's file changes these values, the command line changes both
   - renderer: mujoco
+  - mode: rgbtrack   # conf/track/mode/NAME.yaml (a group of this config alone: gen_data's mode= is a value)
   - override hydra/job_logging: stderr
-  - _self_
 
 seq: ???
 bundle: ???
@@ -18,8 +19,6 @@ mask: null          # the first frame's mask instead of seq's masks/<first>.png;
                     # each is tracked into OUT/<name>/)
 cam_K: null         # an intrinsics file instead of seq's cam_K.txt
 obj_id: 1           # BOP scenes: which object; also the obj_id of the BOP results CSV
-mode: rgbtrack      # rgbtrack (RGB only) | paper (RGBTrack as written: binary search, from the last pose, no depth
-                    # nudge; rgbtrack.infer.pipeline.MODES) | last_depth (ablation) | no_recovery | depth ("+ depth")
 device: cpu
 batch_size: 64      # hypotheses per network call (registration refines 252 at once)
 precision: fp32     # the networks' arithmetic: fp32 | auto (bf16 on AVX-512/AMX CPUs and bf16 GPUs, else fp32) | bf16 | fp16
@@ -31,13 +30,12 @@ progress: true
 
 register:           # rgbtrack.infer.register.RegisterSettings
   method: templates     # templates (silhouette candidates) | binary_search (paper's Algorithm 1) | area_search
-                        # (grid at per-rotation depths) | depth_sampling (brute force)
+                        # (grid at per-rotation depths)
   z_range: [0.2, 2.0]
   iterations: 2
   first_iterations: 1   # the first round over all hypotheses (templates' candidates, area_search's grid)
   keep: 8
   max_rounds: 8
-  samples: 8
   tol: 0.01
   views: 1              # rotation grid: icosphere subdivisions (0: 12 views, 1: 42, 2: 162) ...
   inplane: 6            # ... times in-plane rotations; 1 x 6 = FoundationPose's 252 (time is proportional)
@@ -48,29 +46,32 @@ register:           # rgbtrack.infer.register.RegisterSettings
   candidates: 24        # the best matches, over distinct rotations, refined and ranked
   min_sep_deg: 10.0     # between two candidates' rotations (up to symmetry)
   iou_weight: 0.5       # the mask IoU's weight in the ranking (the scorer's is 1; both standardised)
-track:              # rgbtrack.infer.tracker.TrackSettings (mode sets input and recovery)
-  iterations: 1
-  start: prediction
+track:              # rgbtrack.infer.tracker.TrackSettings (the mode files change some)
+  recovery: true        # the 2D tracker, loss tests and re-registration (false: frame-to-frame refinement alone)
+  iterations: 1         # the refiner's iterations when it runs
+  start: prediction     # refine from the filter's "prediction" or the "last" pose (the paper)
+  refiner: always       # always (every tracked frame, the paper) | on_demand (only when the contour step alone
+                        # falls behind: its energy rises or the pose disagrees with the mask)
+  energy_rise: 0.2      # on_demand: the contour energy may rise this much (relative) over its running level ...
+  energy_rate: 0.1      # ... a moving average over the tracked frames, at this rate
+  noise: fixed          # the filter's measurement noise: fixed (kalman.r_*) | contour (the contour step's Hessian)
+  noise_scale: 1.0      # contour: the inverse Hessian times this
   recovery_hypotheses: 20
   recovery_iterations: 1
-  recovery_depth_rounds: 0   # area depth rounds after recovery (2 measured worse on held-out sequences: docs/results.md)
-  recovery_depth: prediction # recovery hypotheses at the predicted depth (the paper), or "mask": the reappeared mask's area
-  score_frames: false
+  score_frames: false   # also score each tracked pose (one more network pass per frame)
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
-  mask_prior: false     # true: the 2D tracker searches around the predicted pose's silhouette (then not independent)
   max_coast_frames: 5
   coast_z_damping: 0.5  # the filter's depth velocity is multiplied by this each frame it coasts (1 = the paper's filter)
   area_depth: true      # fuse the mask-area depth into the filter where the mask is the whole silhouette (false = the paper)
   area_std: 0.05        # its std, relative to the distance
   area_jump: 0.06       # log(mask / rendered area) moving faster than this per frame is occlusion: not fused
-  output: refined       # refined (the network's pose) | filtered (the Kalman filter's)
   rotation_check_every: 0     # every N tracked frames re-score against grid rotations > 30 deg away (0 = off)
   rotation_check_margin: 0.5  # an alternative's score must beat the pose's by this much
 thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40
   theta1_px: 50.0
   theta2: 0.5
-  max_dist_3d: 0.1
+  max_energy: null      # the contour energy above which a pose is lost (null: not tested)
   min_confidence: 0.5   # a 2D tracker's mask less confident than this is no mask (the learned tracker reports one)
 kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_trans: 0.005
@@ -111,18 +112,20 @@ features:           # rgbtrack.infer.features.FeatureRefiner: SIFT matches of th
   max_shift: 1.0    # ... or moves it further than this many object radii is refused
   iterations: 2     # render-and-match rounds
 mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
-  kind: auto        # auto: learned where the bundle holds a segmenter, else color | learned | color | sam2 | xmem
+  kind: auto        # auto: learned where the bundle holds a segmenter, else color | learned | color | sam2
   learned:          # the learned tracker (LearnedMaskTracker)
     min_area: 40        # px; a smaller mask is no mask
     min_confidence: 0.5 # mean probability under which its mask is not the next frame's prior
     keep_fraction: 0.2  # components at least this share of the largest are kept (an object cut by an occluder)
     redetect_every: 5   # also detect in the whole frame every N frames, and whenever the tracked mask is ...
     sure: 0.8           # ... less confident than this; a more confident detection elsewhere replaces it
-  checkpoint: null  # sam2, xmem: the weights file (e.g. sam2.1_hiera_small.pt)
+  checkpoint: null  # sam2: the weights file (e.g. sam2.1_hiera_small.pt)
   model_cfg: null   # sam2: its config in the sam2 package (e.g. configs/sam2.1/sam2.1_hiera_s.yaml)
   overrides: []     # sam2: Hydra overrides of that config, faster on a CPU: "mask_tracker.overrides=['++model.image_size=512']"
 
 hydra:
+  searchpath:
+    - pkg://rgbtrack.conf.track   # the mode group
   run:
     dir: .
   output_subdir: null

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from rgbtrack.data.io import read_image, write_bytes_atomic, write_image_atomic
+from rgbtrack.data.io import as_rgb8, read_image, write_bytes_atomic, write_image_atomic
 from rgbtrack.data.layouts import DEMO_PATHS, MM_PER_M, frame_stem, image_files, read_cam_K, read_pose, write_pose
 
 
@@ -139,10 +139,7 @@ class DemoSequence:
 
     def rgb(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB of frame i."""
-        im = read_image(self.rgb_paths[i])
-        if im.ndim != 3 or im.shape[2] < 3 or im.dtype != np.uint8:
-            raise ValueError(f"{self.rgb_paths[i].name}: expected 8-bit colour, got {im.dtype} {im.shape}")
-        return im[..., :3]
+        return as_rgb8(read_image(self.rgb_paths[i]), str(self.rgb_paths[i]))
 
     def depth(self, i: int) -> np.ndarray | None:
         """(H, W) float32 metres of frame i (0 = no depth), or None without a depth file."""

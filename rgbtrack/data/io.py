@@ -202,6 +202,25 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return im
 
 
+def as_rgb8(frame: np.ndarray, where: str, order: str = "rgb") -> np.ndarray:
+    """A frame as cameras give it -> (H, W, 3) uint8 RGB: grey (H, W) or (H, W, 1) is repeated, a fourth
+    channel (alpha) dropped, 16-bit values scaled to 8 bits; ``order`` "bgr" for OpenCV's channel order
+    (``cv2.VideoCapture``, ``cv2.imread``). ValueError naming ``where`` (a file or "frame 12") otherwise."""
+    if order not in ("rgb", "bgr"):
+        raise ValueError(f"{where}: channel order must be 'rgb' or 'bgr', got {order!r}")
+    im = np.asarray(frame)
+    if im.dtype == np.uint16:
+        im = (im >> 8).astype(np.uint8)
+    if im.dtype != np.uint8 or im.ndim not in (2, 3) or (im.ndim == 3 and im.shape[2] not in (1, 3, 4)) \
+            or min(im.shape[:2]) == 0:
+        raise ValueError(f"{where}: expected an 8- or 16-bit grey (H, W), RGB (H, W, 3) or RGBA (H, W, 4) image, "
+                         f"got {im.dtype} {im.shape}")
+    if im.ndim == 2 or im.shape[2] == 1:
+        return np.repeat(im.reshape(*im.shape[:2], 1), 3, axis=2)
+    im = im[..., :3]
+    return np.ascontiguousarray(im[..., ::-1] if order == "bgr" else im)
+
+
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 
 

@@ -255,9 +255,10 @@ class ScaleRecord:
 
 
 # One row per frame; "times" holds the seconds per stage as "stage=s;stage=s" (stages differ by state);
-# area_depth / rotation_switch: 1 where the mask's area was fused as depth / the rotation check replaced the pose.
+# energy: the contour energy of the judged pose; refiner: 1 where the network step ran; area_depth /
+# rotation_switch: 1 where the mask's area was fused as depth / the rotation check replaced the pose.
 TRACK_LOG_FIELDS = ("frame", "im_id", "state", "predicted", "score", "mask_area", "center_px", "area_gap",
-                    "reasons", "area_depth", "rotation_switch", "seconds", "times")
+                    "energy", "refiner", "reasons", "area_depth", "rotation_switch", "seconds", "times")
 
 
 class TrackOutput:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from rgbtrack.geometry.se3 import check_shape
+from rgbtrack.geometry.se3 import check_shape, make_T
 
 # A principal point may sit off-centre (crops, shifted sensors), but one beyond this fraction of the
 # image size outside it almost always means intrinsics written for another resolution.
@@ -108,3 +108,16 @@ class Intrinsics:
         return Intrinsics(
             self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height
         )
+
+
+def poses_on_ray(R: np.ndarray, uv: np.ndarray, z, K: np.ndarray) -> np.ndarray:
+    """Pose hypotheses: rotations R (N, 3, 3) with the object's centre seen at pixel uv (2,) or (N, 2) at
+    depth z (a number or (N,), metres along the optical axis) -> T_cam_obj (N, 4, 4).
+
+    The one builder of "rotations at the mask centre at depth z" that registration, recovery, training
+    groups and the scripts share."""
+    R = np.asarray(R, np.float64)
+    n = len(R)
+    uv = np.broadcast_to(np.asarray(uv, np.float64), (n, 2))
+    z = np.broadcast_to(np.asarray(z, np.float64), (n,))
+    return make_T(R, backproject(uv, z, np.asarray(K, np.float64)))

@@ -20,10 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import conf_defaults, plain
 from rgbtrack.geometry.se3 import make_T
-
-_DEFAULTS = yaml_defaults("track.yaml", "kalman")  # conf/track.yaml is where the defaults live
 
 _T, _V, _PHI, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
@@ -64,18 +62,11 @@ class PoseKalman:
         p0_angvel: std of the initial angular velocity after ``reset``, rad/frame (0.05 = 86 deg/s).
         r_depth_rel: std of a measured translation along the viewing ray, as a fraction of the distance
             (the std of log z); None: isotropic ``r_trans`` (the paper's plain filter).
+    The values live in the ``kalman`` node of conf/track.yaml (``PoseKalman.from_config()``).
     """
 
-    def __init__(
-        self,
-        q_trans: float = _DEFAULTS["q_trans"],
-        q_rot: float = _DEFAULTS["q_rot"],
-        r_trans: float = _DEFAULTS["r_trans"],
-        r_rot: float = _DEFAULTS["r_rot"],
-        p0_vel: float = _DEFAULTS["p0_vel"],
-        p0_angvel: float = _DEFAULTS["p0_angvel"],
-        r_depth_rel: float | None = _DEFAULTS["r_depth_rel"],
-    ):
+    def __init__(self, q_trans: float, q_rot: float, r_trans: float, r_rot: float, p0_vel: float, p0_angvel: float,
+                 r_depth_rel: float | None):
         for name, value in [
             ("q_trans", q_trans),
             ("q_rot", q_rot),
@@ -171,21 +162,33 @@ class PoseKalman:
         along = np.outer(n, n)
         return r_trans**2 * (np.eye(3) - along) + (self.r_depth_rel * dist) ** 2 * along
 
-    def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None) -> np.ndarray:
+    @classmethod
+    def from_config(cls, node=None, **overrides) -> PoseKalman:
+        """The filter of the ``kalman`` node of conf/track.yaml, updated by ``node`` and ``overrides``."""
+        return cls(**{**conf_defaults("track.yaml", "kalman"), **(plain(node) or {}), **overrides})
+
+    def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None,
+               cov: np.ndarray | None = None) -> np.ndarray:
         """Fuse a measured pose (4, 4) and return the filtered pose (4, 4).
 
         r_trans (m) and r_rot (rad) override the constructor's measurement stds for this call, e.g. to
-        trust a low-scoring refinement less.
+        trust a low-scoring refinement less; cov (6, 6): the measurement's full covariance (translation,
+        then rotation vector) instead, e.g. from the contour step's Hessian.
         """
         self._require_init()
         T_meas = _check_pose(T_meas, "T_meas")
-        r_trans = self.r_trans if r_trans is None else float(r_trans)
-        r_rot = self.r_rot if r_rot is None else float(r_rot)
-        if not (r_trans > 0 and r_rot > 0):
-            raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
-        R_meas = np.zeros((6, 6))
-        R_meas[:3, :3] = self.translation_cov(T_meas[:3, 3], r_trans)
-        R_meas[3:, 3:] = r_rot**2 * np.eye(3)
+        if cov is not None:
+            R_meas = np.asarray(cov, np.float64)
+            if R_meas.shape != (6, 6) or not np.isfinite(R_meas).all():
+                raise ValueError(f"a measurement covariance must be a finite (6, 6) matrix, got {R_meas.shape}")
+        else:
+            r_trans = self.r_trans if r_trans is None else float(r_trans)
+            r_rot = self.r_rot if r_rot is None else float(r_rot)
+            if not (r_trans > 0 and r_rot > 0):
+                raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
+            R_meas = np.zeros((6, 6))
+            R_meas[:3, :3] = self.translation_cov(T_meas[:3, 3], r_trans)
+            R_meas[3:, 3:] = r_rot**2 * np.eye(3)
 
         # phi is 0 before the update, so the rotation innovation is the residual itself.
         residual = (Rotation.from_matrix(T_meas[:3, :3]) * self._R.inv()).as_rotvec()

@@ -14,7 +14,7 @@ Kinds (``make_mask_tracker``):
   about 2 ms a 640x480 frame on one core.
 - ``sam2``: an adapter of the SAM2 video predictor (the optional ``sam2`` extra; real checkpoints are the
   user's). Its plumbing is tested with a small randomly initialised model built from sam2's own config.
-- ``xmem``: an adapter of XMem, which is not a pip package: untested here.
+(An XMem adapter was removed: XMem is not a pip package, so it could never be tested here.)
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ _COLOR_SPACES = {
     "ycrcb": (cv2.COLOR_RGB2YCrCb, (256, 256, 256)),
 }
 _FAR_STRIDE = 4  # pixel stride of the whole-frame background update
-# The normalisation both SAM2 and XMem were trained with.
+# The normalisation SAM2 was trained with.
 _IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 _IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
@@ -695,64 +695,7 @@ class Sam2MaskTracker(MaskTracker):
                 del bank[i]
 
 
-# XMem's evaluation defaults (eval.py of hkchengrex/XMem)
-_XMEM_CONFIG = {
-    "top_k": 30, "mem_every": 5, "deep_update_every": -1, "enable_long_term": True,
-    "enable_long_term_count_usage": True, "num_prototypes": 128, "min_mid_term_frames": 5,
-    "max_mid_term_frames": 10, "max_long_term_elements": 10000,
-}
-
-
-class XMemMaskTracker(MaskTracker):
-    """XMem (``model.network.XMem`` + ``inference.inference_core.InferenceCore`` of hkchengrex/XMem).
-
-    UNTESTED: XMem and its checkpoints cannot be installed on the machine this was written on; the wiring
-    follows XMem's ``eval.py`` and its main-branch ``InferenceCore.step`` (image (3, H, W), mask (objects, H,
-    W)). XMem is not a pip package: its repository must be on ``PYTHONPATH``. The prior is not used: XMem
-    tracks from its own memory of the image.
-
-    Args:
-        checkpoint: e.g. ``XMem.pth``.
-        device: torch device.
-    Raises:
-        MaskTrackerError: the checkpoint file or the XMem code is missing.
-    """
-
-    def __init__(self, checkpoint: str | Path, device: str = "cpu"):
-        self.checkpoint = _checkpoint(checkpoint, "XMem")
-        install = "clone https://github.com/hkchengrex/XMem and put it on PYTHONPATH"
-        network = _import("model.network", "XMem", "XMem", install)
-        self._core_module = _import("inference.inference_core", "XMem", "XMem", install)
-        import torch
-
-        self._torch = torch
-        self.device = torch.device(device)
-        weights = torch.load(self.checkpoint, map_location=self.device)
-        # the network's sizes, read from the weights as XMem does (its own loader has no map_location)
-        hidden = weights.get("decoder.hidden_update.transform.weight")
-        self._config = dict(_XMEM_CONFIG, key_dim=weights["key_proj.key_proj.weight"].shape[0],
-                            value_dim=weights["value_encoder.fuser.block2.conv2.weight"].shape[0],
-                            hidden_dim=0 if hidden is None else hidden.shape[0] // 3)
-        self._net = network.XMem(dict(self._config), None).to(self.device).eval()
-        self._net.load_weights(weights, init_as_zero_if_needed=True)
-
-    def _image(self, rgb: np.ndarray):
-        return self._torch.from_numpy(_normalised(rgb)).to(self.device)
-
-    def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
-        torch = self._torch
-        self._core = self._core_module.InferenceCore(self._net, config=dict(self._config))
-        self._core.set_all_labels([1])
-        with torch.no_grad():
-            self._core.step(self._image(rgb), torch.from_numpy(mask[None]).float().to(self.device), [1])
-
-    def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
-        with self._torch.no_grad():
-            prob = self._core.step(self._image(rgb))  # (1 + objects, H, W), background first
-        return (prob.argmax(0) == 1).cpu().numpy()
-
-
-_KINDS = ("auto", "learned", "color", "sam2", "xmem")
+_KINDS = ("auto", "learned", "color", "sam2")
 
 
 def make_mask_tracker(kind: str = "auto", device: str = "cpu", checkpoint: str | Path | None = None,
@@ -760,7 +703,7 @@ def make_mask_tracker(kind: str = "auto", device: str = "cpu", checkpoint: str |
                       object_name: str = "", diameter: float | None = None, bundle: str = "the bundle",
                       learned: dict | None = None, **kwargs) -> MaskTracker:
     """A mask tracker of ``kind`` ("auto": "learned" when there is a segmenter trained on the object, else
-    "color"; "learned", "color", "sam2", "xmem").
+    "color"; "learned", "color", "sam2").
 
     Args:
         segmenter: the bundle's Segmenter (``PoseEstimator.segmenter``) or None; object_name, diameter: the
@@ -792,8 +735,6 @@ def make_mask_tracker(kind: str = "auto", device: str = "cpu", checkpoint: str |
         return ColorMaskTracker(**kwargs)
     if checkpoint is None:
         raise MaskTrackerError(f"mask_tracker.kind={kind} needs mask_tracker.checkpoint=PATH (its weights)")
-    if kind == "xmem":
-        return XMemMaskTracker(checkpoint, device=device)
     if model_cfg is None:
         raise MaskTrackerError("mask_tracker.kind=sam2 needs mask_tracker.model_cfg=NAME, e.g. "
                                "configs/sam2.1/sam2.1_hiera_s.yaml for sam2.1_hiera_small.pt")

@@ -1,90 +1,73 @@
 """A tracking run: a sequence in, the tracker's output folder out (``rgbtrack.data.layouts.TrackOutput``).
 
-``python -m rgbtrack.track`` is a thin entry over ``run``; scripts build estimators and trackers with
-``build_estimator`` / ``build_tracker`` and call ``run_sequence`` themselves.
+``python -m rgbtrack.track`` is a thin loop (``run``) over the public ``rgbtrack.Tracker``
+(``rgbtrack.infer.session``); scripts build estimators and trackers from a composed track config with
+``build_estimator`` / ``Tracker(cfg, est, K)`` and call ``run_sequence`` themselves. The mode
+(``mode=rgbtrack|paper|no_recovery``) is a config group, conf/track/mode/*.yaml: its settings are already in
+the config.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
+import numpy as np
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from rgbtrack.config import build, plain, value
+from rgbtrack.config import plain, value
 from rgbtrack.data.io import write_image_atomic
 from rgbtrack.data.layouts import BopResult, ScaleRecord, TrackOutput
 from rgbtrack.data.objects import load_object
 from rgbtrack.errors import ConfigError, RgbtrackError
 from rgbtrack.infer.contour import ContourRefiner, ContourSettings
+from rgbtrack.infer.depth_cue import AreaDepthCue
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.features import FeatureRefiner, FeatureSettings
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import make_mask_tracker
 from rgbtrack.infer.overlay import draw_pose
+from rgbtrack.infer.recovery import Recovery
 from rgbtrack.infer.register import RegisterSettings, Registrar
 from rgbtrack.infer.scale import scale_binary_search, scale_from_depth, scale_from_distance, scale_from_size
-from rgbtrack.infer.sources import TrackInput, open_input
+from rgbtrack.infer.sources import TrackInput, TrackObject, open_input
 from rgbtrack.infer.state import LossThresholds, TrackState
-from rgbtrack.infer.tracker import FrameResult, Tracker, TrackSettings, track_all
+from rgbtrack.infer.tracker import FrameResult, MultiTracker, ObjectTracker, TrackSettings
+from rgbtrack.render import renderer_from_config
 
 log = logging.getLogger("rgbtrack.track")
 
-# What each mode changes: the refiner's observed input, recovery on/off, whether depth is read, and settings
-# of the track, kalman and register nodes it fixes. "paper" is RGBTrack as written (paper sections 4-5):
-# Algorithm 1's binary search, refinement from the last pose, recovery from the filter's rotation and depth
-# with no depth rounds, no mask-area depth, a plain constant-velocity filter with isotropic noise.
-MODES = {
-    "rgbtrack": {"input": "zero", "recovery": True, "depth": False},
-    "paper": {"input": "zero", "recovery": True, "depth": False,
-              "track": {"start": "last", "area_depth": False, "recovery_depth_rounds": 0,
-                        "recovery_depth": "prediction", "coast_z_damping": 1.0, "output": "refined",
-                        "rotation_check_every": 0},
-              "kalman": {"r_depth_rel": None},
-              "register": {"method": "binary_search"}},
-    "last_depth": {"input": "last_depth", "recovery": True, "depth": False},
-    "no_recovery": {"input": "zero", "recovery": False, "depth": False},
-    "depth": {"input": "zero", "recovery": True, "depth": True},
-}
 SCALE_MODES = ("none", "depth", "distance", "size")
 
 
-def build_estimator(cfg: DictConfig, inp: TrackInput, scale: float = 1.0, renderer=None) -> PoseEstimator:
-    """The bundle's networks and a renderer for the sequence's meshes (scaled by ``scale``), object i of the
-    estimator being ``inp.objects[i]``; ``renderer``: one to reuse (its meshes are replaced), else a new one
-    of cfg.renderer's backend."""
-    objs = [load_object(o.mesh_path, units=o.units, scale=scale) for o in inp.objects]
-    return PoseEstimator.from_bundle(cfg.bundle, objs, renderer=renderer or cfg.renderer.backend,
+def build_estimator(cfg: DictConfig, objects: Sequence[TrackObject], scale: float = 1.0,
+                    renderer=None) -> PoseEstimator:
+    """The bundle's networks and a renderer for the objects' meshes (scaled by ``scale``), object i of the
+    estimator being ``objects[i]``; ``renderer``: one to reuse (its meshes are replaced), else the one
+    cfg.renderer chooses."""
+    objs = [load_object(o.mesh_path, units=o.units, scale=scale) for o in objects]
+    return PoseEstimator.from_bundle(cfg.bundle, objs, renderer=renderer or renderer_from_config(cfg.renderer),
                                      device=str(cfg.device), untrained=value(cfg, "untrained", bool),
                                      precision=str(cfg.precision), batch_size=value(cfg, "batch_size", int))
 
 
-def _mode(mode: str) -> dict:
-    """What a track mode (``MODES``) changes; ConfigError for an unknown one."""
-    if mode not in MODES:
-        raise ConfigError(f"mode: must be one of {list(MODES)}, got {mode!r}")
-    return MODES[mode]
+def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
+    """The register node's search."""
+    return Registrar(estimator, RegisterSettings.from_config(cfg.register))
 
 
-def registrar(cfg: DictConfig, estimator: PoseEstimator, mode: str = "rgbtrack") -> Registrar:
-    """The register node's search, with what the mode fixes."""
-    return Registrar(estimator, build(RegisterSettings, cfg.register, where="register",
-                                      **_mode(mode).get("register", {})))
-
-
-def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mode: str, obj: int = 0) -> Tracker:
-    """A tracker for object ``obj`` of ``estimator`` (``inp.objects[obj]``) set up by the track config and a
-    mode (``MODES``)."""
-    m = _mode(mode)
-    settings = build(TrackSettings, cfg.track, where="track", input=m["input"], recovery=m["recovery"],
-                     **m.get("track", {}))
+def build_tracker(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, image_size: tuple[int, int],
+                  obj: int = 0) -> ObjectTracker:
+    """A tracker for object ``obj`` of ``estimator`` set up by a composed track config (its mode included),
+    for frames of ``image_size`` (H, W) under intrinsics K (3, 3)."""
+    settings = TrackSettings.from_config(cfg.track)
+    o = estimator.objects[obj]
     mask_tracker = None
     if settings.recovery:
-        o = estimator.objects[obj]
         mask_tracker = make_mask_tracker(device=str(cfg.device), segmenter=estimator.segmenter, object_name=o.name,
                                          diameter=o.diameter, bundle=str(cfg.bundle), **plain(cfg.mask_tracker))
     contour, contour_model = None, None
@@ -92,11 +75,20 @@ def build_tracker(cfg: DictConfig, inp: TrackInput, estimator: PoseEstimator, mo
     if c.use:
         contour, contour_model = ContourRefiner(c), estimator.contour_model(obj, c.views, c.points)
     f = FeatureSettings.from_config(cfg.features)
-    return Tracker(estimator, obj, inp.K, inp.objects[obj].first_mask.shape, registrar=registrar(cfg, estimator, mode),
-                   mask_tracker=mask_tracker, kalman=PoseKalman(**{**plain(cfg.kalman), **m.get("kalman", {})}),
-                   thresholds=build(LossThresholds, cfg.thresholds, where="thresholds"), settings=settings,
-                   contour=contour, contour_model=contour_model,
-                   features=FeatureRefiner(estimator.renderer, f) if f.use else None)
+    reg = registrar(cfg, estimator)
+    return ObjectTracker(
+        estimator, obj, K, image_size, registrar=reg,
+        recovery=Recovery(reg, settings.recovery_hypotheses, settings.recovery_iterations,
+                          settings.rotation_check_margin),
+        mask_tracker=mask_tracker, kalman=PoseKalman.from_config(cfg.kalman),
+        thresholds=LossThresholds.from_config(cfg.thresholds), settings=settings, contour=contour,
+        contour_model=contour_model, features=FeatureRefiner(estimator.renderer, f) if f.use else None,
+        depth_cue=AreaDepthCue(image_size, settings.area_jump))
+
+
+def build_multi(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, image_size: tuple[int, int]) -> MultiTracker:
+    """One tracker per object of ``estimator`` (``build_tracker``), run together."""
+    return MultiTracker([build_tracker(cfg, estimator, K, image_size, k) for k in range(len(estimator.objects))])
 
 
 def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:
@@ -105,37 +97,36 @@ def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:
             "score": "" if res.score is None else f"{res.score:.4f}", "mask_area": res.mask_area,
             "center_px": "" if chk is None or chk.center_px is None else f"{chk.center_px:.1f}",
             "area_gap": "" if chk is None or chk.area_gap is None else f"{chk.area_gap:.3f}",
+            "energy": "" if res.energy is None else f"{res.energy:.4f}", "refiner": int(res.refiner),
             "reasons": "" if chk is None else "|".join(chk.reasons), "area_depth": int(res.area_depth),
             "rotation_switch": int(res.rotation_switch), "seconds": f"{dt:.4f}",
             "times": ";".join(f"{k}={v:.4f}" for k, v in res.times.items())}
 
 
-def run_sequence(tracker: Tracker, inp: TrackInput, out: TrackOutput, use_depth: bool, overlay: bool = False,
-                 video: bool = False, progress: bool = True,
-                 on_frame: Callable[[int, FrameResult, Tracker], None] | None = None) -> dict:
-    """Track one object (``inp.objects[tracker.obj]``) through every frame of ``inp`` into ``out``; -> the
-    summary (also summary.json). See ``run_objects``."""
-    return run_objects([tracker], inp, [out], use_depth, overlay, video, progress, on_frame)[0]
+def run_sequence(tracker, inp: TrackInput, out: TrackOutput, overlay: bool = False, video: bool = False,
+                 progress: bool = True, on_frame: Callable[[int, FrameResult, ObjectTracker], None] | None = None
+                 ) -> dict:
+    """Track the one object of ``tracker`` (``rgbtrack.Tracker``) through every frame of ``inp`` into
+    ``out``; -> the summary (also summary.json). See ``run_objects``."""
+    return run_objects(tracker, inp, [out], overlay, video, progress, on_frame)[0]
 
 
-def run_objects(trackers: list[Tracker], inp: TrackInput, outs: list[TrackOutput], use_depth: bool,
-                overlay: bool = False, video: bool = False, progress: bool = True,
-                on_frame: Callable[[int, FrameResult, Tracker], None] | None = None,
+def run_objects(tracker, inp: TrackInput, outs: list[TrackOutput], overlay: bool = False, video: bool = False,
+                progress: bool = True, on_frame: Callable[[int, FrameResult, ObjectTracker], None] | None = None,
                 overlay_out: TrackOutput | None = None) -> list[dict]:
-    """Track every frame of ``inp``, each tracker's object (``inp.objects[tracker.obj]``, sharing one
-    estimator) into its own output folder; -> their summaries (also each folder's summary.json).
+    """Track every frame of ``inp`` with ``tracker`` (``rgbtrack.Tracker``: its objects are inp.objects),
+    each object into its own output folder; -> their summaries (also each folder's summary.json).
 
-    The objects' refinements of a frame run as one network batch (``track_all``). Each frame's poses and log
-    rows are written as they are tracked, so an interrupted run leaves what it did. A frame that cannot be
-    read is a frame with no observation (``Tracker.skip``: the filter's prediction, flagged in the log) and a
-    warning naming the file. Overlays draw every object into ``overlay_out`` (default: the first folder).
-    on_frame(i, FrameResult, tracker): called after each frame and object (e.g. to collect results).
+    A loop over ``Tracker.start`` / ``step``: the objects' network steps of a frame run as one batch. Each
+    frame's poses and log rows are written as they are tracked, so an interrupted run leaves what it did. A
+    frame that cannot be read is a frame with no observation (``Tracker.skip``: the filter's prediction,
+    flagged in the log) and a warning naming the file. Overlays draw every object into ``overlay_out``
+    (default: the first folder). on_frame(i, FrameResult, ObjectTracker): called after each frame and object.
     """
-    if use_depth and inp.depth(0) is None:
-        raise RgbtrackError(f"{inp.name}: mode=depth needs depth images (depth/ folder)")
     overlay_out = overlay_out or outs[0]
-    bounds = [tr.model.mesh.bounds + tr.model.offset for tr in trackers]  # the boxes in the user's mesh frames
-    results, frames_out = [[] for _ in trackers], [[] for _ in trackers]
+    models = tracker.est.objects
+    bounds = [m.mesh.bounds + m.offset for m in models]  # the boxes in the user's mesh frames
+    results, frames_out = [[] for _ in models], [[] for _ in models]
     writer = None
     t_all = time.perf_counter()
     try:
@@ -143,33 +134,34 @@ def run_objects(trackers: list[Tracker], inp: TrackInput, outs: list[TrackOutput
             stem = inp.stems[i]
             try:
                 rgb = inp.rgb(i)
-                depth = inp.depth(i) if use_depth else None
             except (ValueError, FileNotFoundError) as e:
                 if i == 0:
                     raise
                 log.warning("%s; frame %s has no observation, reporting the filter's prediction", e, stem)
-                rgb = depth = None
+                rgb = None
             t0 = time.perf_counter()
             if i == 0:
-                res = [tr.register(rgb, inp.objects[tr.obj].first_mask, depth) for tr in trackers]
+                masks = [o.first_mask for o in inp.objects]
+                out = tracker.start(rgb, masks[0] if tracker.single else masks)
             else:
-                res = [tr.skip() for tr in trackers] if rgb is None else track_all(trackers, rgb, depth)
-            dt = (time.perf_counter() - t0) / len(trackers)
+                out = tracker.skip() if rgb is None else tracker.step(rgb)
+            res = [r.details for r in ([out] if tracker.single else out)]
+            dt = (time.perf_counter() - t0) / len(models)
             img = rgb
-            for k, (tr, r, out) in enumerate(zip(trackers, res, outs, strict=True)):
-                obj = inp.objects[tr.obj]
-                out.write_pose(stem, r.T_cam_obj)
-                out.log_frame(_log_row(i, stem, r, dt))
+            for k, (r, o) in enumerate(zip(res, outs, strict=True)):
+                obj = inp.objects[k]
+                o.write_pose(stem, r.T_cam_obj)
+                o.log_frame(_log_row(i, stem, r, dt))
                 score = r.score if r.score is not None else (0.0 if r.predicted else 1.0)
                 results[k].append(BopResult(inp.scene_id, inp.im_id(i), obj.obj_id, score, r.T_cam_obj[:3, :3],
                                             r.T_cam_obj[:3, 3], dt))
                 frames_out[k].append((r.state, dt))
                 if (overlay or video) and rgb is not None:
-                    name = f"{obj.name} " if len(trackers) > 1 else ""
+                    name = f"{obj.name} " if len(models) > 1 else ""
                     img = draw_pose(img, r.T_cam_obj, inp.K, bounds[k], r.state.value,
                                     f"{stem} {name}{r.state.value}{' (predicted)' if r.predicted else ''}", k)
                 if on_frame is not None:
-                    on_frame(i, r, tr)
+                    on_frame(i, r, tracker.multi.trackers[k])
             if (overlay or video) and rgb is not None:
                 if overlay:
                     write_image_atomic(overlay_out.path("overlay", stem=stem), img)
@@ -179,12 +171,12 @@ def run_objects(trackers: list[Tracker], inp: TrackInput, outs: list[TrackOutput
                     writer.write(img[..., ::-1])
     finally:
         summaries = []
-        for out, rs, fr in zip(outs, results, frames_out, strict=True):
-            out.close_log()
+        for o, rs, fr in zip(outs, results, frames_out, strict=True):
+            o.close_log()
             if rs:  # what was tracked stays readable when a run stops early
-                out.write_bop_results(rs)
+                o.write_bop_results(rs)
                 summaries.append(summarize(inp, fr, time.perf_counter() - t_all))
-                out.write_summary(summaries[-1])
+                o.write_summary(summaries[-1])
         if writer is not None:
             writer.release()
     return summaries
@@ -204,32 +196,6 @@ def summarize(inp: TrackInput, frames: list[tuple[TrackState, float]], wall: flo
             "wall_s": round(wall, 2)}
 
 
-def detect_first_masks(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> None:
-    """mask=auto: the first frame's mask of each object from the bundle's detector (the segmenter with no
-    prior), in place; one-line errors for a bundle without a segmenter and for a frame where it finds
-    nothing confident. A given mask is kept."""
-    todo = [k for k, o in enumerate(inp.objects) if o.first_mask is None]
-    if not todo:
-        return
-    if est.segmenter is None:
-        raise RgbtrackError(f"mask=auto: {cfg.bundle} holds no segmenter to find the object (train one with "
-                            "python -m rgbtrack.train model=segmenter, export it with segmenter=RUNDIR, or give mask=)")
-    rgb = inp.rgb(0)
-    for k in todo:
-        obj = inp.objects[k]
-        tracker = make_mask_tracker("learned", segmenter=est.segmenter, object_name=est.objects[k].name,
-                                    diameter=est.objects[k].diameter, bundle=str(cfg.bundle),
-                                    learned=plain(cfg.mask_tracker.learned))
-        mask, conf = tracker.detect(rgb)
-        th = value(cfg.thresholds, "min_confidence", float)
-        if not mask.any() or conf < th:
-            raise RgbtrackError(f"{inp.name} frame {inp.stems[0]}: mask=auto found no confident {obj.name} (confidence "
-                                f"{conf:.2f} < {th}); give the first frame's mask with mask=FILE")
-        obj.first_mask = mask
-        log.info("%s frame %s: mask=auto found %s (%d px, confidence %.2f)", inp.name, inp.stems[0], obj.name,
-                 int(mask.sum()), conf)
-
-
 def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple[PoseEstimator, ScaleRecord | None]:
     """Rescale the mesh by the factor found on the first frame (cfg.scale.mode), re-using the renderer."""
     mode = str(cfg.scale.mode)
@@ -237,7 +203,7 @@ def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple
         raise ConfigError(f"scale.mode: must be one of {', '.join(SCALE_MODES)}, got {mode!r}")
     if mode == "none":
         return est, None
-    reg = registrar(cfg, est, str(cfg.mode))
+    reg = registrar(cfg, est)
     obs = Observation(inp.rgb(0), inp.K, mask=inp.first_mask, source=f"{inp.name} frame {inp.stems[0]}")
     if mode == "depth":
         depth = inp.depth(0)
@@ -255,29 +221,37 @@ def recover_scale(cfg: DictConfig, inp: TrackInput, est: PoseEstimator) -> tuple
         if cfg.scale.diameter is None:
             raise ConfigError("scale.diameter: scale.mode=size needs scale.diameter=METRES")
         s = scale_from_size(est.objects[0].diameter, value(cfg.scale, "diameter", float))
-    return build_estimator(cfg, inp, scale=s, renderer=est.renderer), ScaleRecord(mode=mode, recovered_scale=float(s))
+    return build_estimator(cfg, inp.objects, scale=s, renderer=est.renderer), ScaleRecord(mode=mode,
+                                                                                          recovered_scale=float(s))
 
 
 def run(cfg: DictConfig) -> dict:
     """Track ``cfg.seq`` with ``cfg.bundle`` into ``cfg.out`` (refused when it holds files, unless
     ``cfg.overwrite``); -> the summary. Several objects are tracked together, each into ``OUT/<name>/`` (its
     own ob_in_cam/, log and summary; overlays in OUT); -> {name: summary}."""
-    mode = str(cfg.mode)
-    use_depth = _mode(mode)["depth"]  # checked before the bundle and the mesh are loaded
+    from rgbtrack.infer.session import Tracker
+
     inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh, mask=cfg.mask,
                      cam_K=cfg.cam_K)
-    if len(inp.objects) > 1 and str(cfg.scale.mode) != "none":
-        raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
-    est = build_estimator(cfg, inp)
-    detect_first_masks(cfg, inp, est)
-    est, scale = recover_scale(cfg, inp, est)
-    log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
-    trackers = [build_tracker(cfg, inp, est, mode, k) for k in range(len(inp.objects))]  # its errors first
     several = len(inp.objects) > 1
+    if several and str(cfg.scale.mode) != "none":
+        raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
+    est = build_estimator(cfg, inp.objects)
+    tracker = Tracker(cfg, est, inp.K, single=not several)
+    if any(o.first_mask is None for o in inp.objects):  # mask=auto: the bundle's detector
+        rgb = inp.rgb(0)
+        for k, o in enumerate(inp.objects):
+            if o.first_mask is None:
+                o.first_mask = tracker.detect(rgb, k)
+                log.info("%s frame %s: mask=auto found %s (%d px)", inp.name, inp.stems[0], o.name,
+                         int(o.first_mask.sum()))
+    est, scale = recover_scale(cfg, inp, est)
+    tracker = Tracker(cfg, est, inp.K, single=not several)
+    log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
     root = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool), poses=not several)
     if scale is not None:
         root.write_scale(scale)
     outs = [TrackOutput.create(root.root / o.name) for o in inp.objects] if several else [root]
-    summaries = run_objects(trackers, inp, outs, use_depth, value(cfg, "overlay", bool), value(cfg, "video", bool),
+    summaries = run_objects(tracker, inp, outs, value(cfg, "overlay", bool), value(cfg, "video", bool),
                             value(cfg, "progress", bool), overlay_out=root)
     return {o.name: s for o, s in zip(inp.objects, summaries, strict=True)} if several else summaries[0]

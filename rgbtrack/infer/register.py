@@ -16,9 +16,8 @@ Without depth the translation's z is unknown, so it is searched:
 - ``area_search``: a silhouette's area scales as 1/z^2, so the mask's area gives each grid rotation's z
   directly (its own silhouette area at 1 m, from the template bank), then the best hypothesis' rendered
   area corrects it. Only the first round runs the full grid (one refine iteration); the ``keep`` best go on.
-- ``depth_sampling``: the brute-force ablation, the full grid at ``samples`` depths spread over the range,
-  keeping the hypothesis whose silhouette area matches best among the best-scored of each depth.
-- ``with_depth``: FoundationPose's "+ depth" initialisation, z from the median depth inside the mask.
+(The brute-force ``depth_sampling`` and FoundationPose's "+ depth" initialisation were removed: no bundle was
+trained with depth, and sampling depths measured no better than area_search at several times its cost.)
 
 All of them return a ``Registration``; hypotheses go through the networks in bounded mini-batches.
 """
@@ -27,19 +26,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import Configurable
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.camera import poses_on_ray
 from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
-from rgbtrack.geometry.se3 import make_T
 from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
 from rgbtrack.render.templates import ContourModel, SilhouetteCandidates, area_depth, match_silhouette
 
-METHODS = ("templates", "area_search", "binary_search", "depth_sampling")
+METHODS = ("templates", "area_search", "binary_search")
 
 
 class RegistrationError(RgbtrackError):
@@ -59,39 +58,37 @@ class Registration:
     pool: np.ndarray | None = None
 
 
-_DEFAULTS = yaml_defaults("track.yaml", "register")
-
-
 @dataclass
-class RegisterSettings:
+class RegisterSettings(Configurable):
     """Search settings (metres).
 
     iterations: refine iterations per round; first_iterations: the first round's, over all hypotheses
     (area_search's grid, whose ``keep`` best are then refined ``iterations`` more times before the depth
-    rounds; the templates' candidates); max_rounds: depth rounds at most; samples: depths of
-    depth_sampling; tol: the stop tolerance on z; views, inplane: the rotation grid, icosphere subdivisions
-    (0, 1, 2: 12, 42, 162 views) times in-plane rotations (``rotation_grid``; 1, 6 = FoundationPose's 252).
-    templates: bank_views (icosphere subdivisions, 4: 2562 views), bank_points (contour points per view),
-    bank_inplane (in-plane steps), candidates (refined and ranked), min_sep_deg (between candidates'
-    rotations), iou_weight (the mask IoU's weight in the ranking, against the scorer's 1).
-    Defaults: the ``register`` node of conf/track.yaml."""
+    rounds; the templates' candidates); max_rounds: depth rounds at most; tol: the stop tolerance on z;
+    views, inplane: the rotation grid, icosphere subdivisions (0, 1, 2: 12, 42, 162 views) times in-plane
+    rotations (``rotation_grid``; 1, 6 = FoundationPose's 252). templates: bank_views (icosphere
+    subdivisions, 4: 2562 views), bank_points (contour points per view), bank_inplane (in-plane steps),
+    candidates (refined and ranked), min_sep_deg (between candidates' rotations), iou_weight (the mask
+    IoU's weight in the ranking, against the scorer's 1).
+    Values: the ``register`` node of conf/track.yaml (``RegisterSettings.from_config()``)."""
 
-    method: str = _DEFAULTS["method"]
-    z_range: tuple[float, float] = _DEFAULTS["z_range"]
-    iterations: int = _DEFAULTS["iterations"]
-    first_iterations: int = _DEFAULTS["first_iterations"]
-    keep: int = _DEFAULTS["keep"]
-    max_rounds: int = _DEFAULTS["max_rounds"]
-    samples: int = _DEFAULTS["samples"]
-    tol: float = _DEFAULTS["tol"]
-    views: int = _DEFAULTS["views"]
-    inplane: int = _DEFAULTS["inplane"]
-    bank_views: int = _DEFAULTS["bank_views"]
-    bank_points: int = _DEFAULTS["bank_points"]
-    bank_inplane: int = _DEFAULTS["bank_inplane"]
-    candidates: int = _DEFAULTS["candidates"]
-    min_sep_deg: float = _DEFAULTS["min_sep_deg"]
-    iou_weight: float = _DEFAULTS["iou_weight"]
+    CONF: ClassVar[tuple[str, str]] = ("track.yaml", "register")
+
+    method: str
+    z_range: tuple[float, float]
+    iterations: int
+    first_iterations: int
+    keep: int
+    max_rounds: int
+    tol: float
+    views: int
+    inplane: int
+    bank_views: int
+    bank_points: int
+    bank_inplane: int
+    candidates: int
+    min_sep_deg: float
+    iou_weight: float
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -116,21 +113,18 @@ class Registrar:
     def __init__(self, estimator: PoseEstimator, settings: RegisterSettings | None = None,
                  R_grid: np.ndarray | None = None):
         self.est = estimator
-        self.settings = settings or RegisterSettings()
+        self.settings = settings or RegisterSettings.from_config()
         self.R_grid = rotation_grid(self.settings.views, self.settings.inplane) if R_grid is None \
             else np.asarray(R_grid, np.float64)
         self._grids: dict[int, np.ndarray] = {}
 
     def __call__(self, obs: Observation, obj: int, method: str | None = None) -> Registration:
-        """Register object ``obj`` in ``obs`` (its mask required; with depth, the "+ depth" initialisation)."""
+        """Register object ``obj`` in ``obs`` (its mask required)."""
         m = mask_stats(obs.mask)
         if obs.mask is None or m.area == 0:
             raise RegistrationError(f"{obs.source}: the mask is empty; registration needs the object's mask")
         t0 = time.perf_counter()
-        if obs.depth is not None:
-            reg = self.with_depth(obs, obj)
-        else:
-            reg = getattr(self, method or self.settings.method)(obs, obj)
+        reg = getattr(self, method or self.settings.method)(obs, obj)
         reg.seconds = time.perf_counter() - t0
         return reg
 
@@ -151,9 +145,7 @@ class Registrar:
     def hypotheses(self, obs: Observation, z: float, R: np.ndarray | None = None) -> np.ndarray:
         """Rotations R (default the whole R_grid; the searches pass ``grid(obj)``) at the mask centre
         back-projected at depth z -> (M, 4, 4)."""
-        R = self.R_grid if R is None else R
-        t = backproject(mask_stats(obs.mask).centre[None], np.array([z]), obs.K)[0]
-        return make_T(R, np.broadcast_to(t, (len(R), 3)))
+        return poses_on_ray(self.R_grid if R is None else R, mask_stats(obs.mask).centre, z, obs.K)
 
     def refine_score(self, obs: Observation, obj: int, T: np.ndarray,
                      iterations: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -238,9 +230,8 @@ class Registrar:
         at the depth their rendered area implies until z moves < tol (module doc)."""
         s = self.settings
         R = self.grid(obj)
-        t = backproject(np.broadcast_to(mask_stats(obs.mask).centre, (len(R), 2)), self.area_depths(obs, obj, R),
-                        obs.K)
-        T, scores = self.refine_score(obs, obj, make_T(R, t), s.first_iterations)
+        T, scores = self.refine_score(obs, obj, poses_on_ray(R, mask_stats(obs.mask).centre,
+                                                             self.area_depths(obs, obj, R), obs.K), s.first_iterations)
         keep = np.argsort(-scores)[: s.keep]
         T, scores = self.refine_score(obs, obj, T[keep])
         reg = self.depth_rounds(obs, obj, T, scores, s.max_rounds)
@@ -268,27 +259,3 @@ class Registrar:
             n += len(T)
         i = int(np.argmax(scores))
         return Registration(T[i], float(scores[i]), trials, n)
-
-    def depth_sampling(self, obs: Observation, obj: int) -> Registration:
-        """Brute force: the full grid at ``samples`` depths; the best-scored pose of each depth is kept,
-        and the one whose silhouette area matches the mask best wins."""
-        s = self.settings
-        cands, trials, n = [], [], 0
-        for z in np.geomspace(*s.z_range, s.samples):
-            T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(z), self.grid(obj)))
-            n += len(T)
-            i = int(np.argmax(scores))
-            ratio = self.area_ratio(obs, obj, T[i])
-            trials.append((float(T[i][2, 3]), ratio))
-            cands.append((abs(np.log(ratio)) if ratio > 0 else np.inf, T[i], float(scores[i])))
-        _, T, score = min(cands, key=lambda c: c[0])
-        return Registration(T, score, trials, n)
-
-    def with_depth(self, obs: Observation, obj: int) -> Registration:
-        """FoundationPose's initialisation: the mask's box centre at the median depth inside the mask."""
-        d = obs.depth[obs.mask & (obs.depth > 0.001)]
-        if d.size == 0:
-            raise RegistrationError(f"{obs.source}: no valid depth inside the mask")
-        T, scores = self.refine_score(obs, obj, self.hypotheses(obs, float(np.median(d)), self.grid(obj)))
-        i = int(np.argmax(scores))
-        return Registration(T[i], float(scores[i]), [(float(T[i][2, 3]), self.area_ratio(obs, obj, T[i]))], len(T))

@@ -18,7 +18,7 @@ import numpy as np
 
 from rgbtrack.data.bop import BopDataset, read_image_bop
 from rgbtrack.data.demo_layout import DemoSequence
-from rgbtrack.data.io import VIDEO_SUFFIXES, ImageError, VideoFrames, read_image
+from rgbtrack.data.io import VIDEO_SUFFIXES, ImageError, VideoFrames, as_rgb8, read_image
 from rgbtrack.data.layouts import BOP_PATHS, DEMO_PATHS, MM_PER_M, frame_stem, read_cam_K
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import Intrinsics
@@ -255,7 +255,8 @@ def open_bop_scene(scene_path: Path, obj_id: int, mesh: str | None = None) -> Tr
     first_mask = _check_mask(read_image_bop(mask_path), rgb0, mask_path)
 
     def rgb(i):
-        return read_image(ds.rgb_path(scene_id, im_ids[i]))[..., :3]
+        path = ds.rgb_path(scene_id, im_ids[i])
+        return as_rgb8(read_image(path), str(path))
 
     def depth(i):
         p = scene_path / BOP_PATHS["depth"].format(im_id=im_ids[i])

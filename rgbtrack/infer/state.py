@@ -3,8 +3,8 @@
 Each frame the tracker compares its pose with the observed object mask (``check_frame``):
 the mask must be large enough to say the object is visible, and when it is, the mask's centre must lie
 within ``theta1_px`` of the pose's projected centre, the mask area must match the rendered area up to a
-relative gap of ``theta2``, and, with depth, the pose must lie within ``max_dist_3d`` of the mask's 3D
-centre.
+relative gap of ``theta2``, and the contour step's energy at the pose (how well its silhouette's edge
+sits where the image's colours change) must stay under ``max_energy``.
 
 States and what the tracker does in each:
 
@@ -24,10 +24,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import ClassVar
 
 import numpy as np
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import Configurable
 
 
 class TrackState(str, Enum):
@@ -36,33 +37,34 @@ class TrackState(str, Enum):
     RECOVERING = "recovering"
 
 
-_DEFAULTS = yaml_defaults("track.yaml", "thresholds")
-
-
 @dataclass(frozen=True)
-class LossThresholds:
+class LossThresholds(Configurable):
     """Tracking-loss thresholds; a value exactly at a threshold passes.
 
     Attributes:
         min_mask_area: pixels; a mask smaller than this means the object is not visible.
         theta1_px: pixels; largest distance between the mask's centre and the estimated pose's projected centre.
         theta2: largest relative area gap |A_mask - A_render| / max(A_render, 1).
-        max_dist_3d: metres; largest distance between the pose's translation and the mask's 3D centre
-            (only tested when depth gives that distance).
+        max_energy: largest contour energy (mean negative log-likelihood per line sample; tested where the
+            contour step ran); None: not tested.
         min_confidence: the 2D tracker's confidence (``MaskTracker.confidence``, 0..1) below which its mask
             does not count as the object seen (only tested for trackers that report one).
-    Defaults: the ``thresholds`` node of conf/track.yaml.
+    Values: the ``thresholds`` node of conf/track.yaml (``LossThresholds.from_config()``).
     """
 
-    min_mask_area: int = _DEFAULTS["min_mask_area"]
-    theta1_px: float = _DEFAULTS["theta1_px"]
-    theta2: float = _DEFAULTS["theta2"]
-    max_dist_3d: float = _DEFAULTS["max_dist_3d"]
-    min_confidence: float = _DEFAULTS["min_confidence"]
+    CONF: ClassVar[tuple[str, str]] = ("track.yaml", "thresholds")
+
+    min_mask_area: int
+    theta1_px: float
+    theta2: float
+    max_energy: float | None
+    min_confidence: float
 
     def __post_init__(self):
-        for name in ("min_mask_area", "theta1_px", "theta2", "max_dist_3d", "min_confidence"):
+        for name in ("min_mask_area", "theta1_px", "theta2", "max_energy", "min_confidence"):
             value = getattr(self, name)
+            if value is None and name == "max_energy":
+                continue
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value}")
 
@@ -75,18 +77,18 @@ class FrameCheck:
         mask_area: pixels in the observed mask.
         center_px: pixels between the mask's centre and the pose's projected centre, None when either is unknown.
         area_gap: |A_mask - A_render| / max(A_render, 1), None without a rendered area.
-        dist_3d: metres between the pose's translation and the mask's 3D centre, None without depth.
+        energy: the contour energy at the pose, None where the contour step did not run.
         visible: mask_area >= min_mask_area, and the 2D tracker's confidence >= min_confidence where it has one.
         ok: visible and every available test passed.
         reasons: names of the failed tests, from "mask_small", "low_confidence", "center_jump", "area_gap",
-            "dist_3d".
+            "contour_energy".
         confidence: the 2D tracker's confidence, None for a tracker without one.
     """
 
     mask_area: int
     center_px: float | None
     area_gap: float | None
-    dist_3d: float | None
+    energy: float | None
     visible: bool
     ok: bool
     reasons: tuple[str, ...]
@@ -99,15 +101,15 @@ def check_frame(
     pred_center: np.ndarray | None,
     render_area: float | None,
     th: LossThresholds,
-    dist_3d: float | None = None,
     confidence: float | None = None,
+    energy: float | None = None,
 ) -> FrameCheck:
     """Run the loss tests on one frame.
 
     mask_area: pixels in the observed mask. mask_center: (2,) pixel centre of the mask, or None.
     pred_center: (2,) pixel projection of the pose's object centre, or None (e.g. behind the camera).
-    render_area: pixels covered by the mesh rendered at the pose, or None. dist_3d: metres, see
-    ``LossThresholds.max_dist_3d``, or None without depth. confidence: the 2D tracker's (0..1), or None.
+    render_area: pixels covered by the mesh rendered at the pose, or None. confidence: the 2D tracker's
+    (0..1), or None. energy: the contour energy at the pose, or None.
 
     A mask the 2D tracker is not confident of counts as no mask ("low_confidence"). An invisible object
     fails only "mask_small" (or "low_confidence"): its centre and area are noise, so the other tests
@@ -118,7 +120,7 @@ def check_frame(
     if mask_center is not None and pred_center is not None:
         center_px = float(np.linalg.norm(np.asarray(mask_center, float) - np.asarray(pred_center, float)))
     area_gap = None if render_area is None else abs(mask_area - float(render_area)) / max(float(render_area), 1.0)
-    dist_3d = None if dist_3d is None else float(dist_3d)
+    energy = None if energy is None else float(energy)
 
     confident = confidence is None or confidence >= th.min_confidence
     visible = mask_area >= th.min_mask_area and confident
@@ -130,10 +132,11 @@ def check_frame(
         failed = [
             ("center_jump", center_px is not None and center_px > th.theta1_px),
             ("area_gap", area_gap is not None and area_gap > th.theta2),
-            ("dist_3d", dist_3d is not None and dist_3d > th.max_dist_3d),
+            ("contour_energy", energy is not None and th.max_energy is not None
+             and not energy <= th.max_energy),
         ]
         reasons = tuple(name for name, fail in failed if fail)
-    return FrameCheck(mask_area, center_px, area_gap, dist_3d, visible, visible and not reasons, reasons,
+    return FrameCheck(mask_area, center_px, area_gap, energy, visible, visible and not reasons, reasons,
                       None if confidence is None else float(confidence))
 
 

@@ -1,12 +1,18 @@
-"""The RGBTrack tracker: register on the first frame, then refine from frame to frame without depth, and
-recover when the 2D mask tracker and the Kalman filter say the pose is lost (paper sections 4-5).
+"""The RGBTrack tracker: register on the first frame, then follow the object without depth, and recover when
+the 2D mask tracker and the loss tests say the pose is lost (paper sections 4-5).
 
-Per frame (``track``): the filter predicts the pose; the 2D mask tracker finds the object's mask in the
-image on its own (with ``mask_prior``, the prediction's silhouette is where it looks first); while
-TRACKING the refiner updates the pose with zero observed xyz and the loss tests compare it with the mask
-(``rgbtrack.infer.state``).
-LOST (nothing seen) reports the filter's prediction; RECOVERING re-registers from ~20 hypotheses around
-the prediction and accepts the best only if it passes the same tests.
+Per frame and object (``ObjectTracker``; ``MultiTracker.step`` runs one frame for one object or several):
+
+1. the filter predicts the pose; the 2D tracker (the bundle's segmenter) finds the object's mask on its own;
+2. while TRACKING, the contour step (no training) aligns the prediction with the image's colour edges;
+   the refiner's network step runs only when needed (``refiner: on_demand``): when the contour energy rises
+   above its running level or the pose disagrees with the mask; then the feature and contour steps follow
+   it, and the pose of lower contour energy is kept (``refiner: always`` runs it every frame, as the paper);
+3. the loss tests compare the pose with the independent mask (theta1, theta2), the mask's confidence and
+   the contour energy (``rgbtrack.infer.state``); the filter fuses the pose, with the contour step's
+   Hessian as its noise (``noise: contour``), and the mask-area depth (``rgbtrack.infer.depth_cue``);
+4. LOST reports the filter's prediction; RECOVERING re-registers around it (``rgbtrack.infer.recovery``)
+   and accepts the result only if it passes the same tests.
 
 Poses in and out are T_cam_obj of the user's mesh frame in metres (``ObjectModel`` recentres meshes; the
 tracker undoes it); inside, poses are of the centred mesh.
@@ -16,103 +22,83 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import Configurable
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.geometry.camera import backproject
-from rgbtrack.geometry.se3 import inv_T, make_T, rotation_angle
-from rgbtrack.infer.contour import ColorHistograms, ContourRefiner
-from rgbtrack.infer.estimator import Observation, PoseEstimator, mask_stats
+from rgbtrack.infer.contour import ColorHistograms, ContourRefiner, ContourResult
+from rgbtrack.infer.depth_cue import AreaDepthCue
+from rgbtrack.infer.estimator import MaskStats, Observation, PoseEstimator, mask_stats
 from rgbtrack.infer.features import FeatureRefiner
 from rgbtrack.infer.kalman import PoseKalman
 from rgbtrack.infer.mask_tracker import MaskTracker
+from rgbtrack.infer.recovery import Recovery
 from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
 from rgbtrack.render.templates import ContourModel
 
-INPUT_MODES = ("zero", "last_depth")
-
-
-_DEFAULTS = yaml_defaults("track.yaml", "track")  # conf/track.yaml is where the defaults live
+_CHOICES = {"start": ("prediction", "last"), "refiner": ("always", "on_demand"), "noise": ("fixed", "contour"),
+            "theta1_ref": ("estimate", "prediction")}
 
 
 @dataclass
-class TrackSettings:
-    """iterations: refine iterations per tracked frame (paper 1); start: refine from the filter's
-    "prediction" or the "last" pose; input: "zero" observed xyz (RGBTrack) or "last_depth" (the paper's
-    ablation: the last pose's rendered depth stands in for the observed depth); recovery: run the mask
-    tracker, loss tests and re-registration (off = plain frame-to-frame refinement);
-    recovery_hypotheses / recovery_iterations / recovery_depth_rounds: the re-registration around the
-    prediction (depth rounds: see ``Registrar.depth_rounds``); recovery_depth: where the recovery hypotheses
-    start, at the "prediction"'s depth (the paper) or at the depth the reappeared "mask"'s area implies;
-    score_frames: also score each tracked pose (one more network pass per frame); theta1_ref: theta1 measures
-    from the refined pose's projected centre ("estimate", the paper's test) or the filter's ("prediction",
-    which never sees a refined pose drift); mask_prior: the 2D tracker searches where the predicted pose's
-    silhouette is (its mask then leans on the pose it should check); max_coast_frames: after
-    this many frames on the filter alone its velocity is dropped (the pose holds still); coast_z_damping: the
-    factor on the filter's depth velocity per frame it coasts (1 = constant velocity);
-    area_depth: fuse the depth the mask's area implies into the filter, as a range measurement of relative
-    std ``area_std``, on frames where the mask is the object's whole silhouette (see ``area_distance``);
-    area_jump: how far log(mask area / rendered area) may move from its last trusted value in one frame
-    (the allowance grows with the square root of the frames since; a faster change is occlusion, not motion);
-    output: the pose reported and refined from, the network's "refined" pose or the "filtered" one;
-    rotation_check_every: every this many tracked frames (0 = never), re-score the pose against
-    ``recovery_hypotheses - 1`` grid rotations more than 30 deg away, each refined at its translation, and
-    take one that passes the loss tests and scores ``rotation_check_margin`` higher (a wrong rotation with a
-    right silhouette passes every loss test)."""
+class TrackSettings(Configurable):
+    """The ``track`` node of conf/track.yaml (its comments say what each key does); the mode files
+    (conf/track/mode/*.yaml) change some of them."""
 
-    iterations: int = _DEFAULTS["iterations"]
-    start: str = _DEFAULTS["start"]
-    input: str = "zero"  # input and recovery are what python -m rgbtrack.track's mode= sets
-    recovery: bool = True
-    recovery_hypotheses: int = _DEFAULTS["recovery_hypotheses"]
-    recovery_iterations: int = _DEFAULTS["recovery_iterations"]
-    recovery_depth_rounds: int = _DEFAULTS["recovery_depth_rounds"]
-    score_frames: bool = _DEFAULTS["score_frames"]
-    theta1_ref: str = _DEFAULTS["theta1_ref"]
-    mask_prior: bool = _DEFAULTS["mask_prior"]
-    max_coast_frames: int = _DEFAULTS["max_coast_frames"]
-    coast_z_damping: float = _DEFAULTS["coast_z_damping"]
-    recovery_depth: str = _DEFAULTS["recovery_depth"]
-    area_depth: bool = _DEFAULTS["area_depth"]
-    area_std: float = _DEFAULTS["area_std"]
-    area_jump: float = _DEFAULTS["area_jump"]
-    output: str = _DEFAULTS["output"]
-    rotation_check_every: int = _DEFAULTS["rotation_check_every"]
-    rotation_check_margin: float = _DEFAULTS["rotation_check_margin"]
+    CONF: ClassVar[tuple[str, str]] = ("track.yaml", "track")
+
+    recovery: bool
+    iterations: int
+    start: str
+    refiner: str
+    energy_rise: float
+    energy_rate: float
+    noise: str
+    noise_scale: float
+    recovery_hypotheses: int
+    recovery_iterations: int
+    score_frames: bool
+    theta1_ref: str
+    max_coast_frames: int
+    coast_z_damping: float
+    area_depth: bool
+    area_std: float
+    area_jump: float
+    rotation_check_every: int
+    rotation_check_margin: float
 
     def __post_init__(self):
-        if self.input not in INPUT_MODES:
-            raise ValueError(f"track input must be one of {list(INPUT_MODES)}, got {self.input!r}")
-        if self.start not in ("prediction", "last"):
-            raise ValueError(f"track start must be 'prediction' or 'last', got {self.start!r}")
+        for key, allowed in _CHOICES.items():
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"track {key} must be one of {list(allowed)}, got {getattr(self, key)!r}")
         if self.iterations < 1:
             raise ValueError(f"track iterations must be >= 1, got {self.iterations}")
         if not 0.0 <= self.coast_z_damping <= 1.0:
             raise ValueError(f"track coast_z_damping must be in [0, 1], got {self.coast_z_damping}")
-        for key, allowed in [("theta1_ref", ("estimate", "prediction")), ("recovery_depth", ("prediction", "mask")),
-                             ("output", ("refined", "filtered"))]:
-            if getattr(self, key) not in allowed:
-                raise ValueError(f"track {key} must be one of {list(allowed)}, got {getattr(self, key)!r}")
-        for key in ("area_std", "area_jump"):
+        for key in ("area_std", "area_jump", "noise_scale", "energy_rise"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"track {key} must be > 0, got {getattr(self, key)}")
+        if not 0 < self.energy_rate <= 1:
+            raise ValueError(f"track energy_rate must be in (0, 1], got {self.energy_rate}")
         if self.rotation_check_every < 0:
             raise ValueError(f"track rotation_check_every must be >= 0, got {self.rotation_check_every}")
 
 
 @dataclass
 class FrameResult:
-    """What the tracker reports for one frame.
+    """What the tracker reports for one frame and object.
 
-    T_cam_obj: (4, 4) in the user's mesh frame, metres; state: after this frame; score: the scorer's
-    logit when it ran (registration, recovery, score_frames), else None; predicted: the pose is the
-    filter's prediction (no trusted measurement this frame); check: the loss tests; mask_area: pixels
-    of the 2D tracker's mask; refined: (4, 4) the pose the loss tests judged (the refined or recovered pose,
-    user's mesh frame), None when none was; times: seconds per stage.
+    T_cam_obj: (4, 4) in the user's mesh frame, metres; state: after this frame; score: the scorer's logit
+    when it ran (registration, recovery, score_frames), else None; predicted: the pose is the filter's
+    prediction (no trusted measurement this frame); check: the loss tests; mask_area: pixels of the 2D
+    tracker's mask; confidence: its confidence (None for trackers that report none); area_depth: the mask's
+    area depth was fused; rotation_switch: the rotation check replaced the pose; refiner: the network step
+    ran; energy: the contour energy of the judged pose; refined: (4, 4) the pose the loss tests judged (user's
+    mesh frame), None when none was; times: seconds per stage.
     """
 
     T_cam_obj: np.ndarray
@@ -121,8 +107,11 @@ class FrameResult:
     predicted: bool = False
     check: FrameCheck | None = None
     mask_area: int = 0
+    confidence: float | None = None
     area_depth: bool = False
     rotation_switch: bool = False
+    refiner: bool = False
+    energy: float | None = None
     refined: np.ndarray | None = None
     times: dict[str, float] = field(default_factory=dict)
 
@@ -137,43 +126,68 @@ class _Timer:
         return t
 
 
-class Tracker:
-    """Tracks one object of a shared ``PoseEstimator`` (several trackers may share one; see ``track_all``).
+@dataclass
+class _Geometry:
+    """A pose after the steps that need no training, with the contour step's result (None when off)."""
+
+    T: np.ndarray
+    contour: ContourResult | None
+
+    @property
+    def energy(self) -> float | None:
+        return None if self.contour is None else float(self.contour.energy)
+
+
+@dataclass
+class _Pending:
+    """One object's frame between the per-object stages and the shared network batch."""
+
+    obs: Observation
+    timer: _Timer
+    T_pred: np.ndarray
+    start: np.ndarray | None  # where the refinement starts (TRACKING only)
+    ms: MaskStats | None
+    pred_centre: np.ndarray | None
+    fast: _Geometry | None = None  # on_demand: the contour step from the start ...
+    fast_check: tuple[FrameCheck, float] | None = None  # ... and its loss tests
+    needs_refiner: bool = False
+
+
+class ObjectTracker:
+    """Tracks one object of a shared ``PoseEstimator`` (``MultiTracker`` runs several on one frame).
 
     Args:
         estimator: networks + renderer; ``obj`` indexes its objects.
         K: (3, 3) intrinsics; image_size: (H, W) every frame must have.
-        registrar: first-frame registration (its settings choose the search).
+        registrar: first-frame registration; recovery: re-registration and the rotation check.
         mask_tracker: the 2D tracker (needed when settings.recovery).
-        kalman: the filter; thresholds: the loss tests.
-        contour, contour_model: the contour step (``rgbtrack.infer.contour``) and the object's viewpoint
-            model, run after the refiner on the registered, tracked and recovered poses; None: off.
-        features: the feature step (``rgbtrack.infer.features``), run there before the contour step; None: off.
+        kalman: the filter; thresholds: the loss tests; settings: ``TrackSettings``.
+        contour, contour_model: the contour step and the object's viewpoint model; None: off.
+        features: the feature step, run before the contour step after the network; None: off.
+        depth_cue: the mask-area depth (None: no area depth is fused).
     """
 
     def __init__(self, estimator: PoseEstimator, obj: int, K: np.ndarray, image_size: tuple[int, int],
-                 registrar: Registrar | None = None, mask_tracker: MaskTracker | None = None,
-                 kalman: PoseKalman | None = None, thresholds: LossThresholds | None = None,
-                 settings: TrackSettings | None = None, contour: ContourRefiner | None = None,
-                 contour_model: ContourModel | None = None, features: FeatureRefiner | None = None):
+                 registrar: Registrar, recovery: Recovery, mask_tracker: MaskTracker | None, kalman: PoseKalman,
+                 thresholds: LossThresholds, settings: TrackSettings, contour: ContourRefiner | None = None,
+                 contour_model: ContourModel | None = None, features: FeatureRefiner | None = None,
+                 depth_cue: AreaDepthCue | None = None):
         if (contour is None) != (contour_model is None):
             raise ValueError("the contour step needs its refiner and the object's contour model")
-        self.contour, self.contour_model, self.features = contour, contour_model, features
-        self.est = estimator
-        self.obj = obj
+        if settings.recovery and mask_tracker is None:
+            raise ValueError("recovery needs a 2D mask tracker")
+        if settings.refiner == "on_demand" and contour is None:
+            raise ValueError("track refiner=on_demand needs the contour step (contour.use=true)")
+        self.est, self.obj = estimator, obj
         self.model: ObjectModel = estimator.objects[obj]
         self.K = np.asarray(K, np.float64)
         self.hw = tuple(image_size)
-        self.registrar = registrar or Registrar(estimator)
-        self.last_registration = None  # the first frame's Registration (its pool of hypotheses, trials ...)
-        self.settings = settings or TrackSettings()
-        if self.settings.recovery and mask_tracker is None:
-            raise ValueError("recovery needs a 2D mask tracker")
-        self.mask_tracker = mask_tracker
-        self.kf = kalman or PoseKalman()
-        self.th = thresholds or LossThresholds()
+        self.registrar, self.recovery, self.mask_tracker = registrar, recovery, mask_tracker
+        self.kf, self.th, self.settings = kalman, thresholds, settings
+        self.contour, self.contour_model, self.features = contour, contour_model, features
+        self.depth_cue = depth_cue
         self.sm = TrackStateMachine()
-        self._T_user_centred = inv_T(self.model.T_centred_user)
+        self.last_registration = None  # the first frame's Registration (its pool of hypotheses, trials ...)
         self.reset()
 
     def reset(self) -> None:
@@ -181,51 +195,92 @@ class Tracker:
         self.T: np.ndarray | None = None
         self.last_mask: np.ndarray | None = None  # the 2D tracker's mask of the last frame
         self._coasting = 0  # frames in a row reported from the filter alone
-        self._area_ref: tuple[float, int] | None = None  # (log(mask area / rendered area), frame) last trusted
         self._histograms: ColorHistograms | None = None  # the contour step's colours of this sequence
+        self._energy: float | None = None  # the contour energy's running level while tracking
+        if self.depth_cue is not None:
+            self.depth_cue.reset()
         self.frame = 0
 
     @property
     def registered(self) -> bool:
         return self.T is not None
 
-    def _obs(self, rgb, mask=None, depth=None) -> Observation:
-        obs = Observation(rgb, self.K, mask=mask, depth=depth, source=f"frame {self.frame}")
+    def observation(self, rgb: np.ndarray, mask: np.ndarray | None = None) -> Observation:
+        obs = Observation(rgb, self.K, mask=mask, source=f"frame {self.frame}")
         if obs.hw != self.hw:
             raise RgbtrackError(f"frame {self.frame}: image is {obs.hw[1]}x{obs.hw[0]} but the tracker was set up "
-                             f"for {self.hw[1]}x{self.hw[0]} (intrinsics of another resolution?)")
+                                f"for {self.hw[1]}x{self.hw[0]} (intrinsics of another resolution?)")
         return obs
 
     def _result(self, T, state, **kw) -> FrameResult:
         return FrameResult(T_cam_obj=T @ self.model.T_centred_user, state=state, **kw)
 
+    def _confidence(self) -> float | None:
+        """The 2D tracker's confidence in its last mask (None for trackers that report none)."""
+        return None if self.mask_tracker is None else self.mask_tracker.confidence
+
+    def _sure_mask(self) -> np.ndarray | None:
+        """The 2D tracker's mask of this frame where it is confident enough to read colours from, else None."""
+        if self.last_mask is None or not self.last_mask.any():
+            return None
+        conf = self._confidence()
+        return self.last_mask if conf is None or conf >= self.th.min_confidence else None
+
     # ---- registration ----------------------------------------------------------------------------------
 
-    def register(self, rgb: np.ndarray, mask: np.ndarray, depth: np.ndarray | None = None) -> FrameResult:
-        """Pose from an image and the object's mask (depth: the "+ depth" initialisation)."""
+    def register(self, rgb: np.ndarray, mask: np.ndarray) -> FrameResult:
+        """Pose from an image and the object's mask (H, W) bool."""
         timer, t0 = _Timer(), time.perf_counter()
-        obs = self._obs(rgb, np.asarray(mask, bool), depth)
+        obs = self.observation(rgb, np.asarray(mask, bool))
         reg = self.last_registration = self.registrar(obs, self.obj)
-        t = timer("register", t0)
+        timer("register", t0)
         self._histograms = None
-        self.T = self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer)
+        g = self._commit(self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer))
+        self.T, self._energy = g.T, g.energy
         t = time.perf_counter()
         self.kf.reset(self.T)
         self.sm.reset()
-        self._area_ref = None
+        if self.depth_cue is not None:
+            self.depth_cue.reset()
         if self.mask_tracker is not None:
             self.mask_tracker.init(obs.rgb, obs.mask)
             self.last_mask = obs.mask
             timer("mask_tracker", t)
         self.frame += 1
         return self._result(self.T, self.sm.state, score=reg.score, mask_area=mask_stats(obs.mask).area,
-                            times=timer.times)
+                            energy=g.energy, times=timer.times)
+
+    # ---- the steps that need no training ---------------------------------------------------------------
+
+    def geometric_steps(self, obs: Observation, T: np.ndarray, mask: np.ndarray | None,
+                        timer: _Timer | None = None, features: bool = True) -> _Geometry:
+        """Pose T (4, 4) after the feature step (when on and ``features``) and the contour step (when on).
+        The contour step's colour histograms read ``mask`` (the 2D tracker's, when confident) or else the
+        pose's silhouette; ``_commit`` keeps them for the next frame. timer: gets "features" and "contour"."""
+        if features and self.features is not None:
+            t = time.perf_counter()
+            T = self.features.refine(obs.rgb, obs.K, self.obj, self.model.radius, T).T_cam_obj
+            if timer is not None:
+                timer("features", t)
+        if self.contour is None:
+            return _Geometry(T, None)
+        t = time.perf_counter()
+        res = self.contour.refine(obs.rgb, obs.K, self.contour_model, T, self._histograms, mask)
+        if timer is not None:
+            timer("contour", t)
+        return _Geometry(res.T_cam_obj, res)
+
+    def _commit(self, g: _Geometry) -> _Geometry:
+        """Keep the chosen pose's colour histograms for the next frame."""
+        if g.contour is not None:
+            self._histograms = g.contour.histograms
+        return g
 
     # ---- tracking --------------------------------------------------------------------------------------
 
-    def track(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> FrameResult:
-        """The pose in the next frame (register first)."""
-        return track_all([self], rgb, depth)[0]
+    def track(self, rgb: np.ndarray) -> FrameResult:
+        """The pose in the next frame (register first): ``MultiTracker.step`` for this object alone."""
+        return MultiTracker([self]).step(rgb)[0]
 
     def skip(self) -> FrameResult:
         """A frame without a usable image (a file that cannot be decoded): nothing is observed, as in a
@@ -254,183 +309,141 @@ class Tracker:
             # Constant velocity is a guess that gets worse every frame: stop extrapolating.
             self.kf.reset(T_pred)
 
-    def _begin(self, obs: Observation, timer: _Timer):
-        """Predict, run the 2D tracker; -> (start pose of the refinement or None, prediction, mask stats)."""
+    def begin(self, rgb: np.ndarray) -> _Pending:
+        """Predict, run the 2D tracker and, with the refiner on demand, the contour step from the start;
+        -> the frame's pending state (``needs_refiner``: the network step should run from ``start``)."""
         if not self.registered:
             raise RuntimeError("track() before register(): the first frame needs a mask")
-        t = time.perf_counter()
+        timer, t = _Timer(), time.perf_counter()
+        obs = self.observation(rgb)
         T_pred = self.kf.predict()
         t = timer("filter", t)
-        ms, pred_centre, prior = None, None, None
-        # The prediction's silhouette is rendered only where something uses it: the 2D tracker's search prior
-        # (mask_prior; otherwise the 2D tracker stays independent of the pose it checks) or theta1's reference.
+        ms, pred_centre = None, None
         if self.settings.recovery:
-            if self.settings.mask_prior or self.settings.theta1_ref == "prediction":
-                sil_pred = self.est.silhouettes(obs, self.obj, T_pred[None])
-                pred_centre = sil_pred.centre[0]
-                prior = sil_pred.image_mask(0, self.hw) if self.settings.mask_prior else None
+            if self.settings.theta1_ref == "prediction":
+                pred_centre = self.est.silhouettes(obs, self.obj, T_pred[None]).centre[0]
                 t = timer("render", t)
-            self.last_mask = self.mask_tracker.step(obs.rgb, prior=prior)
+            self.last_mask = self.mask_tracker.step(obs.rgb)
             ms = mask_stats(self.last_mask)
             timer("mask_tracker", t)
-        start = None
-        if self.sm.state == TrackState.TRACKING:
-            start = T_pred if self.settings.start == "prediction" else self.T
-        return start, T_pred, pred_centre, ms
+        p = _Pending(obs, timer, T_pred, None, ms, pred_centre)
+        if self.sm.state != TrackState.TRACKING:
+            return p
+        p.start = T_pred if self.settings.start == "prediction" else self.T
+        p.needs_refiner = True
+        if self.settings.refiner == "on_demand":
+            p.fast = self.geometric_steps(obs, p.start, self._sure_mask(), timer, features=False)
+            p.needs_refiner = not self._fast_ok(p)
+        return p
 
-    def geometric_steps(self, obs: Observation, T: np.ndarray, mask: np.ndarray | None,
-                        timer: _Timer | None = None) -> np.ndarray:
-        """Pose T (4, 4) after the steps that need no training, each when it is on: the feature step, then the
-        contour step. The contour step's colour histograms read ``mask`` (the 2D tracker's, when confident) or
-        else the pose's silhouette, and are kept for the next frame. timer: gets "features" and "contour"."""
-        if self.features is not None:
-            t = time.perf_counter()
-            T = self.features.refine(obs.rgb, obs.K, self.obj, self.model.radius, T).T_cam_obj
-            if timer is not None:
-                timer("features", t)
-        if self.contour is None:
-            return T
+    def _fast_ok(self, p: _Pending) -> bool:
+        """Whether the contour step alone tracked this frame: its energy within ``energy_rise`` of the
+        running level and, with a mask, the loss tests passed."""
+        e = p.fast.energy
+        if self._energy is None or not np.isfinite(e) or e > self._energy * (1.0 + self.settings.energy_rise):
+            return False
+        if not self.settings.recovery:
+            return True
         t = time.perf_counter()
-        res = self.contour.refine(obs.rgb, obs.K, self.contour_model, T, self._histograms, mask)
-        self._histograms = res.histograms
-        if timer is not None:
-            timer("contour", t)
-        return res.T_cam_obj
+        p.fast_check = self._check(p.obs, p.fast.T, p.ms, p.fast.energy, p.pred_centre)
+        p.timer("checks", t)
+        return p.fast_check[0].ok
 
-    def _sure_mask(self) -> np.ndarray | None:
-        """The 2D tracker's mask of this frame where it is confident enough to read colours from, else None."""
-        if self.last_mask is None or not self.last_mask.any():
-            return None
-        conf = self._confidence()
-        return self.last_mask if conf is None or conf >= self.th.min_confidence else None
-
-    def _refine_obs(self, obs: Observation) -> Observation:
-        """The observation the refiner sees: "last_depth" puts the last pose's rendered depth in it."""
-        if self.settings.input == "zero":
-            return obs
-        ren = self.est.renderer.render_poses(self.obj, self.T[None], obs.K, self.hw[1], self.hw[0])
-        return Observation(obs.rgb, obs.K, mask=obs.mask, depth=ren.depth[0], source=obs.source)
-
-    def _check(self, obs: Observation, T: np.ndarray, ms, pred_centre: np.ndarray | None) -> FrameCheck:
-        """The loss tests of pose T against the 2D tracker's mask; theta1 measures from T's own projected
-        centre, or from ``pred_centre`` when given (the filter's prediction, theta1_ref "prediction")."""
+    def _check(self, obs: Observation, T: np.ndarray, ms: MaskStats, energy: float | None,
+               pred_centre: np.ndarray | None = None) -> tuple[FrameCheck, float]:
+        """The loss tests of pose T (4, 4) against the 2D tracker's mask; theta1 measures from T's own
+        projected centre, or from ``pred_centre`` when given. -> (check, T's rendered area in px)."""
         sil = self.est.silhouettes(obs, self.obj, T[None])
-        pred_centre = sil.centre[0] if pred_centre is None else pred_centre
-        dist_3d = None
-        if obs.depth is not None and ms.area:
-            d = obs.depth[self.last_mask & (obs.depth > 0.001)]
-            if len(d):
-                c = backproject(ms.centre[None], np.array([np.median(d)]), obs.K)[0]
-                dist_3d = float(np.linalg.norm(T[:3, 3] - c))
-        self._render_area = float(sil.area[0])
-        return check_frame(ms.area, ms.centre, pred_centre, self._render_area, self.th, dist_3d, self._confidence())
+        centre = sil.centre[0] if pred_centre is None else pred_centre
+        area = float(sil.area[0])
+        return check_frame(ms.area, ms.centre, centre, area, self.th, self._confidence(), energy), area
 
-    def _confidence(self) -> float | None:
-        """The 2D tracker's confidence in its last mask (None for trackers that report none)."""
-        return None if self.mask_tracker is None else self.mask_tracker.confidence
-
-    def _clear_of_border(self, ms) -> bool:
-        """The mask's box stays off the image border (its area is then the whole visible silhouette)."""
-        H, W = self.hw
-        return ms.box is not None and ms.box[0] > 1 and ms.box[1] > 1 and ms.box[2] < W - 2 and ms.box[3] < H - 2
-
-    def _area_consistent(self, q: float) -> bool:
-        """Whether q = log(mask area / rendered area) is within reach of its last trusted value; if so it
-        becomes the trusted value. Depth errors change q slowly; an occluder entering (or the 2D tracker
-        losing part of the object) changes it faster than the allowance, which grows with the square root of
-        the frames since the last trusted one (the depth error's own random walk)."""
-        if self._area_ref is not None:
-            q_ref, frame = self._area_ref
-            if abs(q - q_ref) > self.settings.area_jump * np.sqrt(self.frame - frame):
-                return False
-        self._area_ref = (q, self.frame)
-        return True
-
-    def area_distance(self, T: np.ndarray, ms, render_area: float, max_gap: float | None = 0.25) -> float | None:
-        """The distance from the camera at which pose T's render would cover the mask's area (area ~ 1/d^2),
-        or None where the mask cannot be taken for the object's whole silhouette: cut by the image border,
-        more than ``max_gap`` (relative) from the render's area (None: any gap, for recovery, where the pose
-        is in doubt), or shrunk or grown faster than motion allows (``_area_consistent``). A mask it trusts
-        becomes the reference the next frames are compared with."""
-        if ms.area <= 0 or render_area <= 0 or not self._clear_of_border(ms):
+    def _noise(self, g: _Geometry) -> np.ndarray | None:
+        """(6, 6) the measurement's covariance (translation, rotation) from the contour step's Hessian
+        (``noise: contour``), its eigenvalues held within 1/10 and 10 times the filter's fixed stds; None:
+        the fixed noise."""
+        if self.settings.noise != "contour" or g.contour is None or not np.isfinite(g.contour.hessian).all():
             return None
-        q = float(np.log(ms.area / render_area))
-        if (max_gap is not None and abs(q) > np.log1p(max_gap)) or not self._area_consistent(q):
-            return None
-        return float(np.linalg.norm(T[:3, 3])) * float(np.exp(-0.5 * q))
+        H = g.contour.hessian[[3, 4, 5, 0, 1, 2]][:, [3, 4, 5, 0, 1, 2]]  # (rotation, translation) -> (t, r)
+        d = np.array([self.kf.r_trans] * 3 + [self.kf.r_rot] * 3)
+        # in units of the fixed stds, where the floor and ceiling are isotropic
+        w, V = np.linalg.eigh(d[:, None] * H * d[None, :])
+        var = np.clip(self.settings.noise_scale / np.maximum(w, 1e-12), 1e-2, 1e2)
+        return d[:, None] * ((V * var) @ V.T) * d[None, :]
 
-    def _rotation_check(self, obs: Observation, T: np.ndarray, ms) -> tuple[np.ndarray, float, bool]:
-        """Score pose T (4, 4) against grid rotations more than 30 deg from it, refined at its translation;
-        -> (the pose to keep, its score, whether it is an alternative)."""
-        n = self.settings.recovery_hypotheses
-        R_grid = self.registrar.grid(self.obj)
-        far = np.flatnonzero(rotation_angle(R_grid, T[:3, :3]) > np.deg2rad(30.0))
-        pick = far[np.linspace(0, len(far) - 1, min(n - 1, len(far))).round().astype(int)]
-        hyps = make_T(np.concatenate([T[None, :3, :3], R_grid[pick]]), np.broadcast_to(T[:3, 3], (len(pick) + 1, 3)))
-        with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
-        T_h, scores = self.registrar.refine_score(with_mask, self.obj, hyps, self.settings.recovery_iterations)
-        for i in np.argsort(-scores):
-            if i == 0 or scores[i] < scores[0] + self.settings.rotation_check_margin:
-                break
-            if rotation_angle(T_h[i, :3, :3], T_h[0, :3, :3]) > np.deg2rad(30.0) and self._check(
-                    obs, T_h[i], ms, None).ok:
-                return T_h[i], float(scores[i]), True
-        return T, float(scores[0]), False
-
-    def _finish(self, obs: Observation, T_ref: np.ndarray | None, T_pred: np.ndarray, pred_centre, ms,
-                timer: _Timer) -> FrameResult:
-        """Loss tests, state change, recovery; -> the frame's result."""
+    def finish(self, p: _Pending, T_net: np.ndarray | None) -> FrameResult:
+        """Loss tests, state change, filter, recovery for a begun frame; ``T_net`` (4, 4): the network
+        step's pose when it ran. -> the frame's result."""
+        obs, timer, ms, T_pred = p.obs, p.timer, p.ms, p.T_pred
+        g = None
+        if p.start is not None:
+            g = p.fast
+            if T_net is not None:
+                slow = self.geometric_steps(obs, T_net, self._sure_mask(), timer)
+                if g is None or slow.energy is None or not (g.energy <= slow.energy):
+                    g = slow
+            self._commit(g)
         t = time.perf_counter()
         score = None
         if not self.settings.recovery:
-            self.kf.update(T_ref)
-            self.T = T_ref
+            self.kf.update(g.T)
+            self.T = g.T
             if self.settings.score_frames:
-                score = float(self.est.score(obs, self.obj, T_ref[None])[0])
+                score = float(self.est.score(obs, self.obj, g.T[None])[0])
             timer("networks", t)
             self.frame += 1
-            return self._result(self.T, self.sm.state, score=score, times=timer.times)
+            return self._result(self.T, self.sm.state, score=score, refiner=T_net is not None, energy=g.energy,
+                                times=timer.times)
+        conf = self._confidence()
+        render_area = 0.0
         if self.sm.state == TrackState.TRACKING:
-            check = self._check(obs, T_ref, ms, pred_centre if self.settings.theta1_ref == "prediction" else None)
+            done = g is p.fast and p.fast_check is not None
+            check, render_area = p.fast_check if done else self._check(obs, g.T, ms, g.energy, p.pred_centre)
             state = self.sm.after_track(check)
         else:
             # only visibility matters here
-            check = check_frame(ms.area, ms.centre, pred_centre, None, self.th, confidence=self._confidence())
+            check = check_frame(ms.area, ms.centre, p.pred_centre, None, self.th, conf)
             state = self.sm.when_lost(check)
         t = timer("checks", t)
         T_out, predicted, fused, switched = T_pred, True, False, False
-        judged = T_ref  # the tracked pose the loss tests judged (None unless TRACKING before this frame)
+        judged = None if g is None else g.T  # the pose the loss tests judged
+        energy = None if g is None else g.energy
         if state == TrackState.TRACKING:
+            T_ref = g.T
             every = self.settings.rotation_check_every
             if every and self.frame % every == 0:
-                T_ref, score, switched = self._rotation_check(obs, T_ref, ms)
+                T_ref, score, switched = self.recovery.rotation_check(
+                    self._with_mask(obs), self.obj, T_ref, lambda T: self._check(obs, T, ms, None)[0].ok)
                 t = timer("rotation_check", t)
             if switched:
                 self.kf.reset(T_ref)
             else:
-                self.kf.update(T_ref)
+                self.kf.update(T_ref, cov=self._noise(g))
                 # the area's trusted ratio is kept up to date either way: recovery's depth tests rely on it
-                d = self.area_distance(T_ref, ms, self._render_area)
+                d = None if self.depth_cue is None else self.depth_cue.distance(T_ref, ms, render_area, self.frame)
                 if d is not None and self.settings.area_depth:
                     self.kf.update_range(d, self.settings.area_std * d)
                     fused = True
-            T_out, predicted = (self.kf.pose if self.settings.output == "filtered" else T_ref), False
+                if energy is not None and np.isfinite(energy):
+                    r = self.settings.energy_rate
+                    self._energy = energy if self._energy is None else (1 - r) * self._energy + r * energy
+            T_out, predicted = T_ref, False
             if self.settings.score_frames and score is None:
                 score = float(self.est.score(obs, self.obj, T_ref[None])[0])
                 timer("networks", t)
         elif state == TrackState.RECOVERING:
-            T_rec, score = self.recover(obs, T_pred, ms)
-            T_rec = self.geometric_steps(obs, T_rec, self._sure_mask())
-            check = self._check(obs, T_rec, ms, None)
-            judged = T_rec
+            T_rec, score = self._recover(obs, T_pred, ms)
+            rec = self._commit(self.geometric_steps(obs, T_rec, self._sure_mask()))
+            check, render_area = self._check(obs, rec.T, ms, rec.energy)
+            judged, energy = rec.T, rec.energy
             state = self.sm.after_recovery(check)
             timer("recovery", t)
             if state == TrackState.TRACKING:
-                T_out, predicted = T_rec, False
-                self.kf.reset(T_rec)
-                if self._area_ref is not None and self._area_ref[1] == self.frame and self._render_area > 0:
-                    # recovery trusted this mask for depth: its ratio to the recovered pose's render is the new one
-                    self._area_ref = (float(np.log(ms.area / self._render_area)), self.frame)
+                T_out, predicted = rec.T, False
+                self.kf.reset(rec.T)
+                self._energy = rec.energy
+                if self.depth_cue is not None:
+                    self.depth_cue.rebase(ms, render_area, self.frame)
         if predicted:
             self._coast(T_pred)
         else:
@@ -438,84 +451,59 @@ class Tracker:
         self.T = T_out
         self.frame += 1
         return self._result(T_out, state, score=score, predicted=predicted, check=check, mask_area=ms.area,
-                            area_depth=fused, rotation_switch=switched, times=timer.times,
+                            confidence=conf, area_depth=fused, rotation_switch=switched, refiner=T_net is not None,
+                            energy=energy, times=timer.times,
                             refined=None if judged is None else judged @ self.model.T_centred_user)
 
-    def recovery_hypotheses(self, obs: Observation, T_pred: np.ndarray, ms, z: float | None = None,
-                            around_prediction: bool = True) -> np.ndarray:
-        """~``recovery_hypotheses`` poses at the mask centre and depth z (default the prediction's): the
-        predicted rotation, the grid rotations nearest to it, and an even spread over the rest of the grid;
-        ``around_prediction`` False: the predicted rotation and an even spread over the whole grid."""
-        n = self.settings.recovery_hypotheses
-        R_grid = self.registrar.grid(self.obj)
-        cos = np.einsum("nij,ij->n", R_grid, T_pred[:3, :3])  # trace(R_pred^T R_i): larger = closer
-        near = np.argsort(-cos)[: (n - 1) // 2] if around_prediction else np.zeros(0, int)
-        rest = np.setdiff1d(np.arange(len(R_grid)), near)
-        spread = rest[np.linspace(0, len(rest) - 1, n - 1 - len(near)).round().astype(int)]
-        R = np.concatenate([T_pred[None, :3, :3], R_grid[near], R_grid[spread]])
-        z = float(np.clip(T_pred[2, 3] if z is None else z, *self.registrar.settings.z_range))
-        t = backproject(ms.centre[None], np.array([z]), obs.K)[0]
-        return make_T(R, np.broadcast_to(t, (len(R), 3)))
+    def _with_mask(self, obs: Observation) -> Observation:
+        return Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
 
-    def recover(self, obs: Observation, T_pred: np.ndarray, ms) -> tuple[np.ndarray, float]:
-        """Re-register around the prediction: refine and score the recovery hypotheses, then, where the
-        reappeared mask is the object's whole silhouette (``area_distance`` against the prediction's render),
-        start them at the depth its area implies (recovery_depth "mask") and let the area correct their depth
-        as registration does (the prediction's z drifts while tracking is bad); -> (best, score).
-
-        A mask the 2D tracker found anywhere in the image (``MaskTracker.detected``: the object reappeared, or
-        entered the frame) starts a re-registration from that mask alone: rotations spread over the whole
-        grid, at the depth its area implies where it can (else the prediction's), not a search around a
-        prediction that went stale while the object was away. (The template matcher's candidates in their
-        place measured worse: docs/results.md#registration-from-silhouette-candidates.)"""
-        it = self.settings.recovery_iterations
-        with_mask = Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)
-        s = self.settings
-        whole = False
+    def _recover(self, obs: Observation, T_pred: np.ndarray, ms: MaskStats) -> tuple[np.ndarray, float]:
+        """Re-register around the prediction (``Recovery.recover``). A mask the 2D tracker found afresh in
+        the whole frame (``MaskTracker.detected``) starts from that mask alone, at the depth its area implies
+        where it is the object's whole silhouette (else the prediction's)."""
+        detected = bool(getattr(self.mask_tracker, "detected", False))
         z = None
-        if self.mask_tracker is not None and self.mask_tracker.detected:
-            d = self.area_distance(T_pred, ms, float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0]),
-                                   max_gap=None)
+        if detected and self.depth_cue is not None:
+            area = float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0])
+            d = self.depth_cue.distance(T_pred, ms, area, self.frame, max_gap=None)
             if d is not None:
                 z = T_pred[2, 3] * d / float(np.linalg.norm(T_pred[:3, 3]))
-            hyps = self.recovery_hypotheses(obs, T_pred, ms, z, around_prediction=False)
-            T, scores = self.registrar.refine_score(with_mask, self.obj, hyps, it)
-            i = int(np.argmax(scores))
-            return T[i], float(scores[i])
-        if s.recovery_depth == "mask" or s.recovery_depth_rounds:
-            d = self.area_distance(T_pred, ms, float(self.est.silhouettes(obs, self.obj, T_pred[None]).area[0]),
-                                   max_gap=None)
-            whole = d is not None
-            if whole and s.recovery_depth == "mask":
-                z = T_pred[2, 3] * d / float(np.linalg.norm(T_pred[:3, 3]))
-        T, scores = self.registrar.refine_score(with_mask, self.obj, self.recovery_hypotheses(obs, T_pred, ms, z), it)
-        if not whole or not s.recovery_depth_rounds:
-            i = int(np.argmax(scores))  # a mask cut by the border or by an occluder says little about depth
-            return T[i], float(scores[i])
-        reg = self.registrar.depth_rounds(with_mask, self.obj, T, scores, s.recovery_depth_rounds, it)
-        return reg.T_cam_obj, reg.score
+        return self.recovery.recover(self._with_mask(obs), self.obj, T_pred, z, detected)
 
 
-def track_all(trackers: list[Tracker], rgb: np.ndarray, depth: np.ndarray | None = None) -> list[FrameResult]:
-    """One frame for several trackers sharing an estimator: their refinements run as one network batch."""
-    timers = [_Timer() for _ in trackers]
-    begun = []
-    for tr, timer in zip(trackers, timers, strict=True):
-        obs = tr._obs(rgb, depth=depth)
-        begun.append((obs, *tr._begin(obs, timer)))
-    jobs = [(tr._refine_obs(b[0]), tr.obj, b[1][None]) for tr, b in zip(trackers, begun, strict=True)
-            if b[1] is not None]
-    t = time.perf_counter()
-    s = trackers[0].settings
-    xyz = True if s.input == "last_depth" else None
-    refined = iter(trackers[0].est.refine_many(jobs, s.iterations, observed_xyz=xyz) if jobs else [])
-    dt = (time.perf_counter() - t) / max(1, len(jobs))
-    results = []
-    for tr, timer, (obs, start, T_pred, pred_centre, ms) in zip(trackers, timers, begun, strict=True):
-        T_ref = None
-        if start is not None:
-            T_ref = next(refined)[0]
-            timer.times["networks"] = timer.times.get("networks", 0.0) + dt
-            T_ref = tr.geometric_steps(obs, T_ref, tr._sure_mask(), timer)
-        results.append(tr._finish(obs, T_ref, T_pred, pred_centre, ms, timer))
-    return results
+class MultiTracker:
+    """One frame for one object or several sharing an estimator: their network steps run as one batch.
+
+    ``start(rgb, masks)`` registers every object, ``step(rgb)`` tracks them, ``skip()`` reports a frame
+    without an image; each returns one ``FrameResult`` per tracker, in order."""
+
+    def __init__(self, trackers: list[ObjectTracker]):
+        if not trackers or len({id(t.est) for t in trackers}) != 1:
+            raise ValueError("a MultiTracker needs one or more trackers sharing one estimator")
+        self.trackers = trackers
+        self.est = trackers[0].est
+
+    def start(self, rgb: np.ndarray, masks: list[np.ndarray]) -> list[FrameResult]:
+        if len(masks) != len(self.trackers):
+            raise ValueError(f"start needs one mask per object ({len(self.trackers)}), got {len(masks)}")
+        return [tr.register(rgb, m) for tr, m in zip(self.trackers, masks, strict=True)]
+
+    def step(self, rgb: np.ndarray) -> list[FrameResult]:
+        pending = [tr.begin(rgb) for tr in self.trackers]
+        jobs = [(p.obs, tr.obj, p.start[None]) for tr, p in zip(self.trackers, pending, strict=True)
+                if p.needs_refiner]
+        t = time.perf_counter()
+        refined = iter(self.est.refine_many(jobs, self.trackers[0].settings.iterations) if jobs else [])
+        dt = (time.perf_counter() - t) / max(1, len(jobs))
+        results = []
+        for tr, p in zip(self.trackers, pending, strict=True):
+            T_net = None
+            if p.needs_refiner:
+                T_net = next(refined)[0]
+                p.timer.times["networks"] = p.timer.times.get("networks", 0.0) + dt
+            results.append(tr.finish(p, T_net))
+        return results
+
+    def skip(self) -> list[FrameResult]:
+        return [tr.skip() for tr in self.trackers]

@@ -29,7 +29,16 @@ def make_renderer(backend: str = "mujoco", **kwargs) -> Renderer:
     raise AssertionError(backend)  # check_backend lists every backend
 
 
+def renderer_from_config(node) -> Renderer:
+    """The renderer a config's ``renderer`` group chooses (``backend`` and its constructor's ``args``)."""
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)
+    return make_renderer(str(plain["backend"]), **(plain.get("args") or {}))
+
+
 __all__ = [
-    "BACKENDS", "Light", "check_backend", "RenderOutput", "Renderer", "SceneState", "default_lights", "gl_frustum",
+    "BACKENDS", "Light", "check_backend", "renderer_from_config", "RenderOutput", "Renderer", "SceneState",
+    "default_lights", "gl_frustum",
     "gl_projection", "make_renderer",
 ]

@@ -150,11 +150,21 @@ def bank_key(vertices: np.ndarray, faces: np.ndarray, subdivisions: int, n_point
     return h.hexdigest()[:32]
 
 
+def _stored(model: ContourModel) -> dict[str, np.ndarray]:
+    """The arrays as the cache file holds them (float32, int16 loop indices)."""
+    return {k.name: getattr(model, k.name).astype(np.float32 if k.name != "loop" else np.int16)
+            for k in fields(ContourModel)}
+
+
+def _from_stored(arrays) -> ContourModel:
+    return ContourModel(**{k.name: np.asarray(arrays[k.name]).astype(np.int64 if k.name == "loop" else np.float64)
+                           for k in fields(ContourModel)})
+
+
 def _save(model: ContourModel, path: Path, key: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp.npz", delete=False) as f:
-        np.savez(f, key=key, **{k.name: getattr(model, k.name).astype(np.float32 if k.name != "loop" else np.int16)
-                                for k in fields(ContourModel)})
+        np.savez(f, key=key, **_stored(model))
     os.chmod(f.name, 0o644)  # a cache, not a secret (mkstemp makes it 0600)
     os.replace(f.name, path)  # whole or not at all: an interrupted build leaves no half file
 
@@ -164,8 +174,7 @@ def _load(path: Path, key: str) -> ContourModel | None:
         with np.load(path) as z:
             if str(z["key"]) != key:
                 return None
-            return ContourModel(**{k.name: z[k.name].astype(np.int64 if k.name == "loop" else np.float64)
-                                   for k in fields(ContourModel)})
+            return _from_stored(z)
     except (OSError, KeyError, ValueError) as e:
         log.warning("%s: unreadable template bank (%s); rebuilding it", path, e)
         return None
@@ -175,14 +184,15 @@ def template_bank(renderer, mesh_id: int, mesh, radius: float, subdivisions: int
                   cache: Path | None | bool = True) -> ContourModel:
     """Object ``mesh_id``'s contour model, loaded from the cache when one was built for this very mesh
     (``mesh``: its centred trimesh in metres, as the renderer holds it) and these settings, else built
-    (``build_contour_model``) and cached. cache: a folder, True for ``cache_dir()``, False for none."""
+    (``build_contour_model``) and cached. cache: a folder, True for ``cache_dir()``, False for none.
+    A model just built is returned at the cache's precision, so poses never depend on whether it was cached."""
     key = bank_key(mesh.vertices, mesh.faces, subdivisions, n_points)
     if cache is False:
-        return build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)
+        return _from_stored(_stored(build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)))
     path = (cache_dir() if cache is True or cache is None else Path(cache)) / "templates" / f"{key}.npz"
     if path.exists() and (model := _load(path, key)) is not None:
         return model
-    model = build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)
+    model = _from_stored(_stored(build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)))
     try:
         _save(model, path, key)
     except OSError as e:  # a read-only home still registers, it only rebuilds next time

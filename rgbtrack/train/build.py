@@ -220,8 +220,8 @@ def run_segmenter(cfg: DictConfig, hw: Hardware, loop: LoopSettings, augment: Au
 
 def run(cfg: DictConfig) -> dict:
     """Build the cache, the validation frames and the trainer from a composed train config, and train."""
-    hw = init_distributed(build(Hardware, cfg.trainer, where="trainer"))
-    loop = build(LoopSettings, cfg.train, where="train")
+    hw = init_distributed(Hardware.from_config(cfg.trainer))
+    loop = LoopSettings.from_config(cfg.train)
     if loop.max_steps <= 0 or loop.batch_size <= 0:
         raise TrainError(f"train.max_steps and train.batch_size must be > 0, got {loop.max_steps}, {loop.batch_size}")
     augment = build(AugmentSpec, cfg.augment, where="augment")

@@ -14,13 +14,14 @@ import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import Configurable
 from rgbtrack.data.io import write_bytes_atomic
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bundle, save_bundle, with_legacy
@@ -36,42 +37,48 @@ class TrainError(RgbtrackError):
     """The run cannot start or resume as asked."""
 
 
-_LOOP = yaml_defaults("train.yaml", "train")  # the YAML is where the defaults live
-_CPU = yaml_defaults("trainer/cpu.yaml", "")
-
-
 @dataclass(frozen=True)
-class LoopSettings:
+class LoopSettings(Configurable):
     """cfg.train: steps, optimiser and schedule, and how often to log, validate and checkpoint.
 
-    A checkpoint is written every ``ckpt_every`` steps and also once ``ckpt_minutes`` of wall time have passed
-    since the last one (0 or less: by steps only), so a run killed before its first ``ckpt_every`` resumes.
-    Defaults: the ``train`` node of conf/train.yaml.
+    max_steps: optimiser steps of the run; batch_size: cache rows per step and process; lr: Adam's peak
+    learning rate, reached after warmup_steps (linear) and decayed (cosine) to lr * min_lr_frac at max_steps;
+    grad_clip: the gradient norm clipped to. log_every, val_every, image_every, ckpt_every: steps between
+    scalars, validations, images and checkpoints (each also at the last step). A checkpoint is also written once
+    ``ckpt_minutes`` of wall time have passed since the last one (0 or less: by steps only), so a run killed
+    before its first ``ckpt_every`` resumes; keep_checkpoints: step_*.pt files kept besides last.pt and best.pt.
+    Values: the ``train`` node of conf/train.yaml (``LoopSettings.from_config()``).
     """
 
-    max_steps: int = _LOOP["max_steps"]
-    batch_size: int = _LOOP["batch_size"]
-    lr: float = _LOOP["lr"]
-    min_lr_frac: float = _LOOP["min_lr_frac"]
-    warmup_steps: int = _LOOP["warmup_steps"]
-    weight_decay: float = _LOOP["weight_decay"]
-    grad_clip: float = _LOOP["grad_clip"]
-    log_every: int = _LOOP["log_every"]
-    val_every: int = _LOOP["val_every"]
-    ckpt_every: int = _LOOP["ckpt_every"]
-    ckpt_minutes: float = _LOOP["ckpt_minutes"]
-    image_every: int = _LOOP["image_every"]
-    keep_checkpoints: int = _LOOP["keep_checkpoints"]
+    CONF: ClassVar[tuple[str, str]] = ("train.yaml", "train")
+
+    max_steps: int
+    batch_size: int
+    lr: float
+    min_lr_frac: float
+    warmup_steps: int
+    weight_decay: float
+    grad_clip: float
+    log_every: int
+    val_every: int
+    ckpt_every: int
+    ckpt_minutes: float
+    image_every: int
+    keep_checkpoints: int
 
 
 @dataclass(frozen=True)
-class Hardware:
-    """cfg.trainer: device, precision (auto | bf16 | fp16 | fp32) and distribution. Defaults: trainer=cpu."""
+class Hardware(Configurable):
+    """cfg.trainer: device (cpu | cuda | auto, resolved by ``init_distributed``), precision (auto | bf16 | fp16 |
+    fp32), distributed (join the torchrun process group) and threads (torch threads; None: the cores per process).
+    Values: conf/trainer/cpu.yaml (``Hardware.from_config()``; trainer=gpu or ddp's node over it)."""
 
-    device: str = _CPU["device"]
-    precision: str = _CPU["precision"]
-    distributed: bool = _CPU["distributed"]
-    threads: int | None = _CPU["threads"]
+    CONF: ClassVar[tuple[str, str]] = ("trainer/cpu.yaml", "")
+
+    device: str
+    precision: str
+    distributed: bool
+    threads: int | None
 
 
 def lr_factor(step: int, warmup: int, max_steps: int, min_frac: float) -> float:

@@ -20,16 +20,15 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from rgbtrack.config import yaml_defaults
+from rgbtrack.config import conf_defaults
 from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
 from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.geometry.camera import backproject
+from rgbtrack.geometry.camera import poses_on_ray
 from rgbtrack.geometry.crop import box_3d, crop_window, warp_to_crop
 from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.geometry.rotations import rotation_grid
-from rgbtrack.geometry.se3 import make_T
 from rgbtrack.models.bundle import weights_digest
 from rgbtrack.models.crops import crop_pairs
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
@@ -47,7 +46,7 @@ CACHE_DIR = "rgbtrack_cache"
 # 3: mask_B, the observed instance's visible mask in each crop (background swap at training time)
 # 4: scorer groups from the refined grid (HypothesisSpec.source), labels that may count translation
 CACHE_VERSION = 4
-_REGISTER = yaml_defaults("track.yaml", "register")  # the template bank registration matches
+_REGISTER = conf_defaults("track.yaml", "register")  # the template bank registration matches
 _BANKS: dict[str, ContourModel] = {}  # bank_key -> the banks this process has read
 
 
@@ -177,8 +176,7 @@ def grid_hypotheses(T_gt: np.ndarray, symmetries: np.ndarray, mask: np.ndarray, 
         raise ValueError("grid hypotheses need a non-empty visible mask")
     uv = box_centre(box)
     z = T_gt[2, 3] * np.exp(rng.normal(0.0, spec.depth_std))
-    t = backproject(uv[None], np.array([z]), K)[0]
-    T = refine(make_T(R[pick], np.broadcast_to(t, (len(pick), 3))))
+    T = refine(poses_on_ray(R[pick], uv, z, K))
     return T[rng.permutation(spec.group_size)]
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
 
-from rgbtrack.data.io import ImageError, VideoFrames
+from rgbtrack.data.io import ImageError, VideoFrames, as_rgb8
 
 
 def _frames(n=12, hw=(48, 64)):
@@ -47,3 +49,21 @@ def test_bad_video_files_are_named(tmp_path):
     junk.write_bytes(b"not a video" * 100)
     with pytest.raises(ImageError, match="junk.mp4"):
         VideoFrames(junk)
+
+
+def test_frames_as_cameras_give_them_become_8_bit_rgb():
+    rgb = np.random.default_rng(0).integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(as_rgb8(rgb, "f"), rgb)
+    np.testing.assert_array_equal(as_rgb8(rgb[..., ::-1], "f", order="bgr"), rgb)  # cv2.VideoCapture's order
+    rgba = np.concatenate([rgb, np.full((6, 8, 1), 255, np.uint8)], axis=2)
+    np.testing.assert_array_equal(as_rgb8(rgba, "f"), rgb)
+    np.testing.assert_array_equal(as_rgb8(rgba[..., [2, 1, 0, 3]], "f", order="bgr"), rgb)  # BGRA
+    np.testing.assert_array_equal(as_rgb8(rgb.astype(np.uint16) * 257, "f"), rgb)  # 16-bit
+    grey = rgb[..., 0]
+    for g in (grey, grey[..., None]):
+        out = as_rgb8(g, "f")
+        assert out.shape == (6, 8, 3) and out.dtype == np.uint8 and (out == grey[..., None]).all()
+    for bad, what in ((rgb.astype(np.float32), "float32 (6, 8, 3)"), (rgb[..., :2], "uint8 (6, 8, 2)"),
+                      (rgb[None], "uint8 (1, 6, 8, 3)"), (np.zeros((0, 8, 3), np.uint8), "uint8 (0, 8, 3)")):
+        with pytest.raises(ValueError, match=rf"^frame 12: expected an 8- or 16-bit grey .* got {re.escape(what)}"):
+            as_rgb8(bad, "frame 12")

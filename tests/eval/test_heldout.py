@@ -14,7 +14,6 @@ import torch
 from omegaconf import OmegaConf
 
 from rgbtrack.cli import SHIPPED_BUNDLE
-from rgbtrack.config import build
 from rgbtrack.data.layouts import GEN_PATHS, read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.data.synth.scenes import SceneConfig
@@ -148,10 +147,10 @@ def test_make_eval_set_makes_the_new_pool_and_refuses_an_other_renderer_that_is_
 
 def test_scene_overrides_reproduce_a_manifests_scene():
     near = compose_config("gen_data", ["scene=near"]).scene
-    want = asdict(build(SceneConfig, OmegaConf.merge(near, {"width": 320}), where="scene"))
+    want = asdict(SceneConfig.from_config(near, width=320))
     over = scene_overrides(want)
     assert over[:2] == ["scene=near", "scene.width=320"]
-    got = asdict(build(SceneConfig, compose_config("gen_data", over).scene, where="scene"))
+    got = asdict(SceneConfig.from_config(compose_config("gen_data", over).scene))
     assert json.loads(json.dumps(got)) == json.loads(json.dumps(want))
 
 

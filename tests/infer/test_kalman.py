@@ -28,7 +28,7 @@ def _constant_motion(n, v, w, R0=None, t0=(0.05, -0.02, 0.6)):
 
 def test_constant_velocity_predicted_one_step_ahead():
     poses = _constant_motion(31, v=[0.003, -0.002, 0.004], w=[0.01, 0.02, -0.015])
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     kf.reset(poses[0])
     for T in poses[1:30]:
         kf.predict()
@@ -45,7 +45,7 @@ def test_rotation_through_more_than_half_a_turn_does_not_wrap():
     # 0.12 rad/frame over 60 frames is about 410 degrees, well past the rotation-vector wrap at pi.
     w = 0.12 * np.array([0.0, 0.6, 0.8])
     poses = _constant_motion(61, v=[0.0, 0.0, 0.0], w=w)
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     kf.reset(poses[0])
     errs = []
     for T in poses[1:]:
@@ -57,7 +57,7 @@ def test_rotation_through_more_than_half_a_turn_does_not_wrap():
 
 
 def test_predict_without_updates_grows_the_covariance():
-    kf = PoseKalman(r_depth_rel=None)
+    kf = PoseKalman.from_config(r_depth_rel=None)
     kf.reset(_pose([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
     covs = [kf._P.copy()]
     for _ in range(10):
@@ -83,7 +83,7 @@ def test_noisy_measurements_are_smoothed(q_trans, q_rot, max_ratio):
     rng = np.random.default_rng(0)
     sigma_t, sigma_r = 0.005, 0.05
     poses = _constant_motion(300, v=[0.002, 0.0, -0.001], w=[0.0, 0.01, 0.0])
-    kf = PoseKalman(q_trans=q_trans, q_rot=q_rot, r_trans=sigma_t, r_rot=sigma_r, r_depth_rel=None)
+    kf = PoseKalman.from_config(q_trans=q_trans, q_rot=q_rot, r_trans=sigma_t, r_rot=sigma_r, r_depth_rel=None)
     kf.reset(poses[0])
     err_t, err_r, raw_t, raw_r = [], [], [], []
     for T in poses[1:]:
@@ -111,7 +111,7 @@ def test_per_call_noise_sets_the_pull_of_a_measurement():
     T_meas = _pose([0.0, 0.0, 0.1], [0.02, 0.0, 1.0])
     moves = []
     for r_trans, r_rot in [(0.001, 0.01), (None, None), (0.1, 1.0)]:
-        kf = PoseKalman()
+        kf = PoseKalman.from_config()
         kf.reset(T0)
         kf.predict()
         T_f = kf.update(T_meas, r_trans=r_trans, r_rot=r_rot)
@@ -121,7 +121,7 @@ def test_per_call_noise_sets_the_pull_of_a_measurement():
 
 
 def test_errors_before_reset_and_on_bad_input():
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     assert not kf.initialized
     with pytest.raises(RuntimeError, match="reset"):
         kf.predict()
@@ -136,11 +136,11 @@ def test_errors_before_reset_and_on_bad_input():
     with pytest.raises(ValueError, match="positive"):
         kf.update(np.eye(4), r_trans=0.0)
     with pytest.raises(ValueError, match="q_trans"):
-        PoseKalman(q_trans=-1.0)
+        PoseKalman.from_config(q_trans=-1.0)
 
 
 def test_damped_depth_velocity_stops_extrapolating_z_but_not_x():
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     kf.reset(make_T(np.eye(3), np.array([0.0, 0.0, 0.5])))
     for i in range(1, 8):  # moving away and to the right, 1 cm per frame each
         kf.predict()
@@ -166,7 +166,7 @@ def test_depth_is_trusted_less_than_where_the_object_is_seen():
     across = np.cross(ray, [0.0, 1.0, 0.0])
     pulls = {}
     for r_depth_rel in (None, 0.04):
-        kf = PoseKalman(r_depth_rel=r_depth_rel)
+        kf = PoseKalman.from_config(r_depth_rel=r_depth_rel)
         for name, d in (("along", ray), ("across", across)):
             kf.reset(make_T(np.eye(3), t0))
             kf.predict()
@@ -174,12 +174,12 @@ def test_depth_is_trusted_less_than_where_the_object_is_seen():
             pulls[r_depth_rel, name] = float((T_f[:3, 3] - t0) @ d) / 0.01
     assert pulls[None, "along"] == pytest.approx(pulls[None, "across"])
     assert pulls[0.04, "along"] < 0.7 * pulls[0.04, "across"]
-    np.testing.assert_allclose(PoseKalman(r_depth_rel=0.04).translation_cov(t0) @ ray,
+    np.testing.assert_allclose(PoseKalman.from_config(r_depth_rel=0.04).translation_cov(t0) @ ray,
                                (0.04 * np.linalg.norm(t0)) ** 2 * ray)
 
 
 def test_a_range_measurement_moves_the_object_along_its_ray_only():
-    kf = PoseKalman()
+    kf = PoseKalman.from_config()
     t0 = np.array([0.1, -0.05, 0.5])
     kf.reset(make_T(np.eye(3), t0))
     kf.predict()
@@ -195,4 +195,4 @@ def test_a_range_measurement_moves_the_object_along_its_ray_only():
     with pytest.raises(ValueError, match="range"):
         kf.update_range(-1.0, 0.01)
     with pytest.raises(ValueError, match="r_depth_rel"):
-        PoseKalman(r_depth_rel=0.0)
+        PoseKalman.from_config(r_depth_rel=0.0)

@@ -20,7 +20,6 @@ from rgbtrack.infer.mask_tracker import (
     ColorMaskTracker,
     MaskTrackerError,
     Sam2MaskTracker,
-    XMemMaskTracker,
     make_mask_tracker,
 )
 
@@ -127,26 +126,21 @@ def test_adapters_name_missing_package(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "sam2", None)  # import sam2 -> ImportError
     with pytest.raises(MaskTrackerError, match="`sam2` package.*not installed"):
         Sam2MaskTracker(ckpt, "configs/sam2.1/sam2.1_hiera_s.yaml")
-    monkeypatch.setitem(sys.modules, "model", None)
-    with pytest.raises(MaskTrackerError, match="`XMem` package.*not installed"):
-        XMemMaskTracker(ckpt)
 
 
 def test_adapters_name_missing_checkpoint(tmp_path):
     missing = tmp_path / "nope" / "sam2.1_hiera_small.pt"
     with pytest.raises(MaskTrackerError, match=re.escape(f"{missing}: SAM2 checkpoint not found")):
         make_mask_tracker("sam2", checkpoint=missing, model_cfg="configs/sam2.1/sam2.1_hiera_s.yaml")
-    with pytest.raises(MaskTrackerError, match=re.escape(f"{missing}: XMem checkpoint not found")):
-        make_mask_tracker("xmem", checkpoint=missing)
 
 
 def test_make_mask_tracker_kinds():
     assert isinstance(make_mask_tracker("color"), ColorMaskTracker)
     assert make_mask_tracker("color", bins=(8, 8, 4)).bins == (8, 8, 4)
-    with pytest.raises(ValueError, match="color, sam2, xmem"):
+    with pytest.raises(ValueError, match="color, sam2"):
         make_mask_tracker("grabcut")
-    with pytest.raises(MaskTrackerError, match="kind=xmem needs mask_tracker.checkpoint=PATH"):
-        make_mask_tracker("xmem")
+    with pytest.raises(MaskTrackerError, match="kind=sam2 needs mask_tracker.checkpoint=PATH"):
+        make_mask_tracker("sam2")
     with pytest.raises(MaskTrackerError, match="kind=sam2 needs mask_tracker.model_cfg=NAME"):
         make_mask_tracker("sam2", checkpoint="sam2.1_hiera_small.pt")
 

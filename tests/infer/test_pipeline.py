@@ -13,6 +13,7 @@ from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.data.layouts import LayoutError, TrackOutput, read_bop_results
 from rgbtrack.eval.sequences import evaluate
 from rgbtrack.infer import pipeline
+from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 from tests.conftest import FAST_REGISTER
 
@@ -69,7 +70,7 @@ def test_unreadable_frame_is_a_frame_without_observation(seq, tmp_path, caplog):
 def test_an_interrupted_run_leaves_a_readable_log(seq, tmp_path):
     cfg = _cfg(seq, tmp_path / "out")
     inp = open_input(seq, units="m")
-    tracker = pipeline.build_tracker(cfg, inp, pipeline.build_estimator(cfg, inp), "rgbtrack")
+    tracker = Tracker(cfg, pipeline.build_estimator(cfg, inp.objects), inp.K)
     out = TrackOutput.create(tmp_path / "out")
 
     def stop(i, res, tr):
@@ -77,7 +78,7 @@ def test_an_interrupted_run_leaves_a_readable_log(seq, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        pipeline.run_sequence(tracker, inp, out, use_depth=False, progress=False, on_frame=stop)
+        pipeline.run_sequence(tracker, inp, out, progress=False, on_frame=stop)
     assert len(out.read_states()) == 8 and len(out.pose_stems()) == 8
     assert out.read_summary()["frames"] == 8 and len(read_bop_results(out.path("bop_results"))) == 8
 
@@ -113,19 +114,17 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
     # one refine iteration a round and a 3 cm tolerance: Algorithm 1 as it is, in fewer, cheaper rounds
     cfg = _cfg(seq, tmp_path / "out", "mode=paper", "register.iterations=1", "register.tol=0.03")
     inp = open_input(seq, units="m")
-    est = pipeline.build_estimator(cfg, inp)
-    paper = pipeline.build_tracker(cfg, inp, est, "paper")
+    est = pipeline.build_estimator(cfg, inp.objects)
+    paper = pipeline.build_tracker(cfg, est, inp.K, inp.first_mask.shape)
     assert paper.registrar.settings.method == "binary_search"
     s = paper.settings
-    assert (s.start, s.area_depth, s.recovery_depth_rounds, s.recovery_depth, s.coast_z_damping, s.output,
-            s.rotation_check_every, s.recovery, s.input) == (
-        "last", False, 0, "prediction", 1.0, "refined", 0, True, "zero")
+    assert (s.start, s.refiner, s.noise, s.area_depth, s.coast_z_damping, s.rotation_check_every, s.recovery) == (
+        "last", "always", "fixed", False, 1.0, 0, True)
     assert paper.kf.r_depth_rel is None  # isotropic measurement noise
-    default = pipeline.build_tracker(cfg, inp, est, "rgbtrack")
+    default = pipeline.build_tracker(_cfg(seq, tmp_path / "d"), est, inp.K, inp.first_mask.shape)
     assert default.registrar.settings.method == "templates" and default.settings.start == "prediction"
-    assert default.settings.coast_z_damping < 1.0 and not default.settings.mask_prior
+    assert default.settings.coast_z_damping < 1.0
     assert default.settings.area_depth and default.kf.r_depth_rel > 0
-    assert default.settings.recovery_depth == "prediction"
     assert s.theta1_ref == default.settings.theta1_ref == "estimate"
     for sub in ("rgb", "depth", "annotated_poses"):  # the first 12 frames: registration and the smooth stretch
         for f in sorted((seq / sub).iterdir())[12:]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rgbtrack.errors import RgbtrackError
+from rgbtrack.errors import ConfigError, RgbtrackError
 from rgbtrack.infer.estimator import Observation
 from rgbtrack.infer.register import RegisterSettings, Registrar, RegistrationError
 from tests.infer.conftest import gt_centred, rot_err_deg
@@ -20,7 +20,7 @@ def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_obj
     # A coarse 42-rotation grid keeps the binary search short; the binary search starts far from the true
     # depth (mid-range 1.1 m), the area search at each rotation's own area depth.
     grid = Registrar(estimator).R_grid[::6]
-    reg = Registrar(estimator, RegisterSettings(method=method, z_range=(0.2, 2.0)), R_grid=grid)
+    reg = Registrar(estimator, RegisterSettings.from_config(method=method, z_range=(0.2, 2.0)), R_grid=grid)
     obs = _first(box_seq)
     res = reg(obs, 0)
     t_gt = gt_centred(box_seq, box_object, 0)[:3, 3]
@@ -63,22 +63,12 @@ def test_trained_weights_register_better_than_untrained(estimator, untrained_est
     assert errs["trained"][0] < errs["untrained"][0] and errs["trained"][1] < errs["untrained"][1], errs
 
 
-@pytest.mark.slow
-def test_depth_sampling_and_with_depth(estimator, box_seq, box_object):
-    T_gt = gt_centred(box_seq, box_object, 0)
-    grid = Registrar(estimator).R_grid[::6]
-    brute = Registrar(estimator, RegisterSettings(method="depth_sampling", samples=6), R_grid=grid)(_first(box_seq), 0)
-    assert abs(brute.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.1 * T_gt[2, 3]
-    with_depth = Registrar(estimator, R_grid=grid)(_first(box_seq, depth=True), 0)
-    assert len(with_depth.trials) == 1 and abs(with_depth.T_cam_obj[2, 3] - T_gt[2, 3]) < 0.05 * T_gt[2, 3]
-
-
 def test_bad_masks_are_refused(estimator, box_seq):
     rgb = box_seq.rgb(0)
     with pytest.raises(RegistrationError, match="mask is empty"):
         Registrar(estimator)(Observation(rgb, box_seq.K, mask=np.zeros(rgb.shape[:2], bool), source="f0"), 0)
     with pytest.raises(ValueError, match="mask is 320x240 but the image is 640x480"):
         Observation(rgb, box_seq.K, mask=np.ones((240, 320), bool))
-    with pytest.raises(ValueError, match="register method"):
-        RegisterSettings(method="sideways")
+    with pytest.raises(ConfigError, match="register method"):
+        RegisterSettings.from_config(method="sideways")
     assert issubclass(RegistrationError, RgbtrackError)  # so an entry point ends it in one line

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from rgbtrack.errors import ConfigError
 from rgbtrack.geometry.rotations import cluster_rotations, rotation_grid
 from rgbtrack.geometry.se3 import make_T, rotation_angle
 from rgbtrack.geometry.symmetry import symmetry_transforms
@@ -66,11 +67,11 @@ def test_asymmetric_objects_keep_the_whole_grid():
 
 @pytest.mark.parametrize(("views", "inplane", "n"), [(1, 6, 252), (1, 3, 126), (0, 6, 72), (0, 3, 36)])
 def test_the_settings_choose_the_grid(views, inplane, n):
-    reg = Registrar(_FakeEstimator(_symmetries()), RegisterSettings(views=views, inplane=inplane))
+    reg = Registrar(_FakeEstimator(_symmetries()), RegisterSettings.from_config(views=views, inplane=inplane))
     np.testing.assert_array_equal(reg.grid(0), rotation_grid(views, inplane))
     assert len(reg.grid(0)) == n
-    with pytest.raises(ValueError, match="views must be 0, 1 or 2 and inplane >= 1"):
-        RegisterSettings(views=3)
+    with pytest.raises(ConfigError, match="views must be 0, 1 or 2 and inplane >= 1"):
+        RegisterSettings.from_config(views=3)
 
 
 def test_symmetric_objects_search_the_grid_thinned_by_their_symmetries():
@@ -102,18 +103,18 @@ def test_the_thinned_grid_is_computed_once_per_object():
     assert len(reg.grid(2)) != len(first)
 
 
-@pytest.mark.parametrize("method", ["area_search", "binary_search", "depth_sampling", "with_depth"])
+@pytest.mark.parametrize("method", ["area_search", "binary_search"])
 def test_every_search_starts_from_the_objects_grid(method):
     est = _FakeEstimator(_symmetries())
-    reg = Registrar(est, RegisterSettings(max_rounds=1, samples=2))
+    reg = Registrar(est, RegisterSettings.from_config(max_rounds=1))
     rgb = np.zeros((48, 64, 3), np.uint8)
     mask = np.zeros((48, 64), bool)
     mask[20:28, 30:40] = True
     K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
-    obs = Observation(rgb, K, mask=mask, depth=np.full((48, 64), 0.5) if method == "with_depth" else None)
+    obs = Observation(rgb, K, mask=mask)
     for obj in (0, 1):
         est.refined.clear()
-        res = reg(obs, obj) if method == "with_depth" else reg(obs, obj, method)
+        res = reg(obs, obj, method)
         np.testing.assert_array_equal(est.refined[0][:, :3, :3], reg.grid(obj))
         assert res.T_cam_obj.shape == (4, 4)
     assert len(reg.grid(1)) < len(reg.grid(0))

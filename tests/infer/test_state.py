@@ -3,12 +3,12 @@ import pytest
 
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
 
-TH = LossThresholds(min_mask_area=40, theta1_px=30.0, theta2=0.5, max_dist_3d=0.1)  # explicit, not the defaults
+TH = LossThresholds(min_mask_area=40, theta1_px=30.0, theta2=0.5, max_energy=0.4, min_confidence=0.5)  # explicit
 CENTER = np.array([320.0, 240.0])
 
 
-def _check(mask_area=500, center_offset=0.0, render_area=500.0, dist_3d=None, th=TH) -> FrameCheck:
-    return check_frame(mask_area, CENTER + [center_offset, 0.0], CENTER, render_area, th, dist_3d=dist_3d)
+def _check(mask_area=500, center_offset=0.0, render_area=500.0, energy=None, th=TH) -> FrameCheck:
+    return check_frame(mask_area, CENTER + [center_offset, 0.0], CENTER, render_area, th, energy=energy)
 
 
 OK = _check()
@@ -18,7 +18,7 @@ JUMP = _check(center_offset=80.0)
 
 def test_good_frame_passes_every_test():
     assert OK.visible and OK.ok and OK.reasons == ()
-    assert OK.center_px == 0.0 and OK.area_gap == 0.0 and OK.dist_3d is None
+    assert OK.center_px == 0.0 and OK.area_gap == 0.0 and OK.energy is None
 
 
 @pytest.mark.parametrize(
@@ -28,7 +28,7 @@ def test_good_frame_passes_every_test():
         (dict(center_offset=30.5), "center_jump"),
         (dict(mask_area=751), "area_gap"),  # |751 - 500| / 500 = 0.502
         (dict(mask_area=249), "area_gap"),  # |249 - 500| / 500 = 0.502
-        (dict(dist_3d=0.1001), "dist_3d"),
+        (dict(energy=0.4001), "contour_energy"),
     ],
 )
 def test_each_threshold_triggers_alone(kwargs, reason):
@@ -46,7 +46,7 @@ def test_each_threshold_triggers_alone(kwargs, reason):
         dict(center_offset=29.5),
         dict(mask_area=750),
         dict(mask_area=250),
-        dict(dist_3d=0.1),
+        dict(energy=0.4),
     ],
 )
 def test_values_at_or_just_inside_thresholds_pass(kwargs):
@@ -55,8 +55,8 @@ def test_values_at_or_just_inside_thresholds_pass(kwargs):
 
 
 def test_several_failures_are_all_reported_and_unknowns_are_skipped():
-    check = _check(center_offset=50.0, mask_area=2000, dist_3d=0.5)
-    assert check.reasons == ("center_jump", "area_gap", "dist_3d")
+    check = _check(center_offset=50.0, mask_area=2000, energy=0.9)
+    assert check.reasons == ("center_jump", "area_gap", "contour_energy")
     unknown = check_frame(500, None, CENTER, None, TH)
     assert unknown.ok and unknown.center_px is None and unknown.area_gap is None
     # A pose whose render covers nothing (off screen) fails the area test against a visible mask.
@@ -64,20 +64,22 @@ def test_several_failures_are_all_reported_and_unknowns_are_skipped():
 
 
 def test_invisible_object_fails_only_on_visibility():
-    check = _check(mask_area=10, center_offset=200.0, render_area=5000.0, dist_3d=1.0)
+    check = _check(mask_area=10, center_offset=200.0, render_area=5000.0, energy=1.0)
     assert check.reasons == ("mask_small",)
     assert not check.visible and not check.ok
     assert check.center_px == 200.0  # still reported for the log
 
 
 def test_custom_thresholds_and_validation():
-    th = LossThresholds(min_mask_area=5, theta1_px=10.0, theta2=0.1, max_dist_3d=0.02)
+    th = LossThresholds(min_mask_area=5, theta1_px=10.0, theta2=0.1, max_energy=None, min_confidence=0.5)
     assert _check(mask_area=5, render_area=5.0, th=th).ok
     assert _check(center_offset=11.0, th=th).reasons == ("center_jump",)
     assert _check(mask_area=560, th=th).reasons == ("area_gap",)
-    assert _check(dist_3d=0.03, th=th).reasons == ("dist_3d",)
+    assert _check(energy=5.0, th=th).ok  # max_energy None: the energy is not tested
+    assert _check(energy=float("nan")).reasons == ("contour_energy",)  # a contour step that found nothing
     with pytest.raises(ValueError, match="theta1_px"):
-        LossThresholds(theta1_px=-1.0)
+        LossThresholds.from_config(theta1_px=-1.0)
+    assert LossThresholds.from_config() == LossThresholds.from_config({})  # the YAML's values
 
 
 def test_scripted_sequence_loss_and_recovery():

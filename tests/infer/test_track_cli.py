@@ -11,7 +11,7 @@ import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.data.bop import BopDataset
-from rgbtrack.data.layouts import read_pose
+from rgbtrack.data.layouts import TrackOutput, read_pose
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.infer.pipeline import run
 from tests.conftest import FAST_REGISTER, run_cli
@@ -167,7 +167,19 @@ def test_bad_input_gives_one_clear_line(broken_seq, tmp_path):
     big.export(tmp_path / "big3.ply")
     warned = _track(broken_seq, tmp_path / "o3", f"mesh={tmp_path / 'big3.ply'}", "mode=no_recovery")
     assert "is 3.0x the objects" in warned.stderr and "scale.mode=depth|distance|size" in warned.stderr
-    assert "mode=depth needs depth" in _error(broken_seq, tmp_path, "mode=depth")
+    assert "scale.mode=depth needs a first-frame depth image" in _run_error(broken_seq, tmp_path, "scale.mode=depth")
+
+
+@pytest.mark.slow
+def test_grey_and_16_bit_frames_are_tracked(broken_seq, tmp_path):
+    """Frames as cameras store them: grey 8-bit (H, W), 16-bit colour; converted, not refused."""
+    frames = sorted((broken_seq / "rgb").iterdir())
+    grey = cv2.cvtColor(cv2.imread(str(frames[0])), cv2.COLOR_BGR2GRAY)
+    cv2.imwrite(str(frames[0]), grey)
+    cv2.imwrite(str(frames[1]), cv2.imread(str(frames[1])).astype(np.uint16) * 257)
+    assert cv2.imread(str(frames[0]), cv2.IMREAD_UNCHANGED).ndim == 2
+    _track(broken_seq, tmp_path / "o", "mode=no_recovery")
+    assert len(TrackOutput(tmp_path / "o").pose_stems()) == 3
 
 
 @pytest.mark.slow

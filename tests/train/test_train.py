@@ -154,9 +154,9 @@ def _trainer(tiny_data, run_dir, steps, with_depth=False, hooks=None, **loop):
         run_cli("train", f"data={tiny_data}", f"out={run_dir}-cache", f"model.depth_input={with_depth}",
                 "train.max_steps=1", "train.batch_size=4", *TINY)
     cache_dir = refiner_caches()[0]
-    loop = LoopSettings(**{"max_steps": steps, "batch_size": 4, "lr": 1e-3, "warmup_steps": 2, "ckpt_every": 3,
-                           "log_every": 1, "val_every": 100, "image_every": 100, **loop})
-    return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware(precision="fp32"), None, 0,
+    loop = LoopSettings.from_config(**{"max_steps": steps, "batch_size": 4, "lr": 1e-3, "warmup_steps": 2,
+                                       "ckpt_every": 3, "log_every": 1, "val_every": 100, "image_every": 100, **loop})
+    return Trainer(task, net, load_cache(cache_dir), run_dir, loop, Hardware.from_config(precision="fp32"), None, 0,
                    progress=False, hooks=hooks)
 
 
@@ -234,12 +234,24 @@ def test_run_killed_before_ckpt_every_resumes_from_its_wall_time_checkpoint(tiny
     assert load_bundle(run_dir / "bundle.pt")["refiner"].provenance["steps"] == 6
 
 
-def test_loop_settings_defaults_are_the_train_configs():
-    # conf/train.yaml's train node is what users see; LoopSettings' defaults must say the same
-    cfg = compose_config("train", [])
-    defaults = {f.name: f.default for f in dataclasses.fields(LoopSettings) if f.default is not dataclasses.MISSING}
-    assert {k: cfg.train[k] for k in defaults} == defaults
+@pytest.mark.parametrize("trainer", ["cpu", "gpu", "ddp"])
+def test_loop_and_hardware_settings_are_built_from_their_yaml_node_only(trainer):
+    # one rule for defaults: no Python default of their own; the YAML node (what users see) has a key per field
+    for cls in (LoopSettings, Hardware):
+        assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+                   for f in dataclasses.fields(cls)), cls
+    cfg = compose_config("train", [f"trainer={trainer}"])
     assert set(cfg.train) == {f.name for f in dataclasses.fields(LoopSettings)}
+    assert set(cfg.trainer) == {f.name for f in dataclasses.fields(Hardware)}
+    assert LoopSettings.from_config(cfg.train) == LoopSettings.from_config()
+    hw = Hardware.from_config(cfg.trainer)
+    assert (hw.device, hw.distributed) == (cfg.trainer.device, cfg.trainer.distributed)
+    if trainer == "cpu":
+        assert hw == Hardware.from_config()
+    with pytest.raises(RgbtrackError, match=r"^trainer.threads: expected an integer, got 'many'"):
+        Hardware.from_config(cfg.trainer, threads="many")
+    with pytest.raises(RgbtrackError, match=r"^train.max_step: unknown key"):
+        LoopSettings.from_config(cfg.train, max_step=3)
 
 
 @pytest.mark.slow

@@ -78,7 +78,7 @@ class GenJob:
     renderer_args: dict = field(default_factory=dict)
     backgrounds: Path | None = None
     rgb_ext: str = ".jpg"
-    scene: SceneConfig = field(default_factory=SceneConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig.from_config)  # conf/scene/default.yaml
     progress: bool = True
 
     def validate(self) -> None:

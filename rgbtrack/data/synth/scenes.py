@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rgbtrack.config import Configurable
 from rgbtrack.data.photos import photo_crop
 from rgbtrack.data.synth.assets import PoolMesh, indices
 from rgbtrack.data.synth.physics import BodySpec, PhysicsScene
@@ -31,52 +33,54 @@ from rgbtrack.render.types import Light, SceneState
 
 
 @dataclass
-class SceneConfig:
+class SceneConfig(Configurable):
     """Randomisation ranges of gen_data (the ``scene`` config group, conf/scene/default.yaml documents each);
-    metres, degrees and kelvin where named. Focal lengths are in pixels at 640 px width (scaled with it)."""
+    metres, degrees and kelvin where named. Focal lengths are in pixels at 640 px width (scaled with it).
+    Ranges ``tuple[x, x]`` are (low, high), drawn uniformly (counts inclusive); ``p_*`` are probabilities;
+    ``segments`` lists the sequence path's [kind, frames] (kinds smooth, fast, occlusion, leave).
+    Values: conf/scene/default.yaml (``SceneConfig.from_config()``; a ``scene=`` option's node over it)."""
 
-    width: int = 640
-    height: int = 480
-    focal: tuple[float, float] = (400.0, 1400.0)
-    principal_jitter: float = 10.0
-    images_per_scene: int = 25
-    targets_per_scene: tuple[int, int] = (1, 3)
-    distractors_per_scene: tuple[int, int] = (2, 8)
-    camera_distance: tuple[float, float] = (0.3, 1.5)
-    camera_elevation_deg: tuple[float, float] = (-40.0, 85.0)
-    camera_roll_deg: float = 45.0
-    look_at_jitter: float = 0.05
-    p_held: float = 0.35
-    held_height: tuple[float, float] = (0.2, 0.6)
-    lights: tuple[int, int] = (1, 4)
-    p_directional: float = 0.5
-    light_temperature_k: tuple[float, float] = (2700.0, 7000.0)
-    light_intensity: tuple[float, float] = (0.15, 1.6)
-    ambient: tuple[float, float] = (0.05, 0.5)
-    p_shadow: float = 0.5
-    specular: tuple[float, float] = (0.0, 0.8)
-    shininess: tuple[float, float] = (0.0, 0.9)
-    metallic: tuple[float, float] = (0.0, 0.6)
-    color_shift: float = 0.15
-    p_photo: float = 0.5
-    p_floor: float = 0.85
-    drop_height: tuple[float, float] = (0.05, 0.35)
-    spread: float = 0.15
-    throw_speed: tuple[float, float] = (0.0, 1.0)
-    spin: float = 6.0
-    sim_seconds: float = 1.5
+    CONF: ClassVar[tuple[str, str]] = ("scene/default.yaml", "")
+
+    width: int
+    height: int
+    focal: tuple[float, float]
+    principal_jitter: float
+    images_per_scene: int
+    targets_per_scene: tuple[int, int]
+    distractors_per_scene: tuple[int, int]
+    camera_distance: tuple[float, float]
+    camera_elevation_deg: tuple[float, float]
+    camera_roll_deg: float
+    look_at_jitter: float
+    p_held: float
+    held_height: tuple[float, float]
+    lights: tuple[int, int]
+    p_directional: float
+    light_temperature_k: tuple[float, float]
+    light_intensity: tuple[float, float]
+    ambient: tuple[float, float]
+    p_shadow: float
+    specular: tuple[float, float]
+    shininess: tuple[float, float]
+    metallic: tuple[float, float]
+    color_shift: float
+    p_photo: float
+    p_floor: float
+    drop_height: tuple[float, float]
+    spread: float
+    throw_speed: tuple[float, float]
+    spin: float
+    sim_seconds: float
     # sequence mode
-    fps: float = 30.0
-    segments: list = field(default_factory=lambda: [
-        ["smooth", 20], ["fast", 12], ["smooth", 8], ["occlusion", 18], ["smooth", 8], ["leave", 16],
-        ["smooth", 8],
-    ])
-    seq_depth: tuple[float, float] = (0.45, 0.8)
-    seq_elevation_deg: tuple[float, float] = (-20.0, 45.0)
-    exposure: tuple[float, float] = (0.0, 0.6)
-    noise_std: tuple[float, float] = (0.0, 6.0)
-    white_balance: float = 0.12
-    gamma: tuple[float, float] = (0.8, 1.25)
+    fps: float
+    segments: list
+    seq_depth: tuple[float, float]
+    seq_elevation_deg: tuple[float, float]
+    exposure: tuple[float, float]
+    noise_std: tuple[float, float]
+    white_balance: float
+    gamma: tuple[float, float]
 
 
 @dataclass

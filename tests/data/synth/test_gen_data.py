@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -14,6 +15,8 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.demo_layout import DemoSequence
 from rgbtrack.data.objects import load_object
 from rgbtrack.data.synth.job import run
+from rgbtrack.data.synth.scenes import SceneConfig
+from rgbtrack.errors import ConfigError
 from rgbtrack.gen_data import job_from_config
 from tests.conftest import REPO, compose_config, run_cli
 
@@ -144,3 +147,19 @@ def test_mm_mesh_declared_as_m_and_unwritable_out(tmp_path):
     blocker.write_text("x")
     proc = run_cli("gen_data", f"out={blocker / 'sub'}", "n=5", check=False)
     assert proc.returncode != 0 and "not writable" in proc.stderr.splitlines()[-1]
+
+
+@pytest.mark.parametrize("option", ["default", "near", "small"])
+def test_scene_settings_are_built_from_their_yaml_node_only(option):
+    # one rule for defaults: SceneConfig has none of its own; conf/scene/default.yaml has a key per field
+    assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+               for f in dataclasses.fields(SceneConfig))
+    node = compose_config("gen_data", [f"scene={option}"]).scene
+    assert set(node) == {f.name for f in dataclasses.fields(SceneConfig)}
+    scene = SceneConfig.from_config(node)
+    assert scene == job_from_config(compose_config("gen_data", [f"scene={option}"])).scene
+    assert isinstance(scene.focal, tuple) and isinstance(scene.segments, list)
+    if option == "default":
+        assert scene == SceneConfig.from_config()
+    with pytest.raises(ConfigError, match=r"^scene.width: expected an integer, got 'wide'"):
+        SceneConfig.from_config(node, width="wide")

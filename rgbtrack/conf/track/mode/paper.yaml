@@ -1,0 +1,16 @@
+# @package _global_
+# RGBTrack as written (paper sections 4-5): Algorithm 1's binary search, the refiner every frame from the
+# last pose, recovery from the filter's rotation and depth, no mask-area depth, a plain constant-velocity
+# filter with isotropic noise. The contour and feature steps stay on unless turned off.
+mode: paper
+register:
+  method: binary_search
+track:
+  start: last
+  refiner: always
+  noise: fixed
+  area_depth: false
+  coast_z_damping: 1.0
+  rotation_check_every: 0
+kalman:
+  r_depth_rel: null
