@@ -29,7 +29,7 @@ from pathlib import Path
 import trimesh
 
 from rgbtrack.cli import SHIPPED_BUNDLE, split_keys
-from rgbtrack.data.layouts import DEMO_PATHS, GEN_PATHS, TrackOutput
+from rgbtrack.data.layouts import DEMO_PATHS, EVAL_PATHS, GEN_PATHS, TrackOutput
 from rgbtrack.errors import main_guard
 from rgbtrack.eval.heldout import EVAL_SETS, eval_table, make_sequence_sets
 
@@ -90,13 +90,14 @@ def main(argv: list[str]) -> None:
                     track.write_scale(replace(scale, true_scale=1.0 / WRONG_SCALE if scaled else 1.0))
         _run("rgbtrack.eval", f"pred={out / 'pred' / d.key}", f"gt={d.path}", f"out={out / 'report' / d.key}")
     for d in made:
-        for table in ("table_tracking.md", "table_recovery.md", "table_scale.md"):
+        for name in ("tracking", "recovery", "scale"):
+            table = EVAL_PATHS["table_md"].format(name=name)
             path = out / "report" / d.key / table
             if path.is_file():
                 print(f"\n## {d.header}: {table}\n{path.read_text()}")
     combined = eval_table({d.key: out / "report" / d.key for d in made}, "adds_auc",
                           {d.key: d.header for d in made}, "ADD-S AUC")
-    (out / "report" / "table_heldout.md").write_text(combined)
+    (out / "report" / EVAL_PATHS["heldout_table"]).write_text(combined)
     print(f"\n## ADD-S AUC per method (training pool: {pool.describe()})\n{combined}", end="")
 
 

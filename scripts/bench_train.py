@@ -24,6 +24,7 @@ import torch
 from rgbtrack.cli import compose, split_keys
 from rgbtrack.config import build, value
 from rgbtrack.data.bop import BopDataset
+from rgbtrack.data.layouts import CACHE_PATHS
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.build import pair_setup
@@ -76,7 +77,7 @@ def main(argv: list[str]) -> None:
     objects = load_dataset_objects(data)
     task, net, _, _, _, spec = pair_setup(cfg, check_data_dir(data), objects)
     cache_dir = build_cache(data, spec, progress=False)
-    meta = json.loads((cache_dir / "meta.json").read_text())
+    meta = json.loads((cache_dir / CACHE_PATHS["meta"]).read_text())
     t0 = time.perf_counter()
     cache = load_cache(cache_dir)
     load_s = time.perf_counter() - t0

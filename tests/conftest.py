@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from rgbtrack.cli import compose
-from rgbtrack.render.templates import CACHE_ENV
+from rgbtrack.data.layouts import USER_CACHE_ENV
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -37,7 +37,7 @@ def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -
 def _template_cache(tmp_path_factory):
     """Template banks cached in the session's temp folder (shared by its CLI runs), not in ~/.cache."""
     patch = pytest.MonkeyPatch()
-    patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("cache")))
+    patch.setenv(USER_CACHE_ENV, str(tmp_path_factory.mktemp("cache")))
     yield
     patch.undo()
 

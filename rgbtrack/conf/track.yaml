@@ -67,6 +67,8 @@ track:              # rgbtrack.infer.tracker.TrackSettings (the mode files chang
   area_jump: 0.06       # log(mask / rendered area) moving faster than this per frame is occlusion: not fused
   rotation_check_every: 0     # every N tracked frames re-score against grid rotations > 30 deg away (0 = off)
   rotation_check_margin: 0.5  # an alternative's score must beat the pose's by this much
+  max_jump: null        # a recovered pose farther than this many diameters from the last tracked one ...
+  jump_per_frame: 0.5   # ... plus this many per frame since, is refused ("jump"; null: no such test)
 thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40
   theta1_px: 50.0

@@ -5,6 +5,11 @@ their reader and writer in ``rgbtrack.data.bop`` (BOP datasets) and ``rgbtrack.d
 (FoundationPose demo / YCBInEOAT sequences), built on these templates. The small ones are read and
 written here, each as a pair: pose / intrinsics text matrices, the tracker's output folder
 (``TrackOutput``: ob_in_cam/, track_log.csv, summary.json, scale.json, overlays) and the BOP results CSV.
+The folders of the other stages are declared here and written by their stage: a training run's folder
+(``RUN_PATHS``, ``rgbtrack.train.loop``; its bundle.pt read by ``rgbtrack.models.bundle``), the training
+caches in a data folder (``CACHE_PATHS``, ``rgbtrack.train.samples`` / ``.segmentation``), the user's cache of
+template banks (``user_cache_dir``, ``USER_CACHE_PATHS``; ``rgbtrack.render.templates`` is told the file) and
+an evaluation's output folder (``EVAL_PATHS``, ``rgbtrack.eval.report`` / ``.pipeline``).
 
 Inside rgbtrack lengths are metres; millimetres exist only in BOP files (``MM_PER_M``) and in the
 demo layout's depth PNGs.
@@ -16,6 +21,7 @@ import csv
 import json
 import logging
 import os
+import re
 import shutil
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -90,6 +96,50 @@ TRACK_PATHS = MappingProxyType(
     }
 )
 
+# ---- a training run's folder (relative to RUNDIR, out= of python -m rgbtrack.train) -------------------------
+RUN_PATHS = MappingProxyType(
+    {
+        "checkpoints": "checkpoints",
+        "checkpoint": "checkpoints/step_{step:07d}.pt",  # the last keep_checkpoints of them stay
+        "last": "checkpoints/last.pt",  # what a rerun resumes from
+        "best": "checkpoints/best.pt",  # the best validation's; the bundle's weights when there is one
+        "tb": "tb",  # tensorboard event files
+        "bundle": "bundle.pt",  # written when the run ends; a run folder stands for it (models.bundle.bundle_path)
+    }
+)
+
+# ---- the training caches of a gen_data folder (relative to DATA; the files relative to one cache) ---------
+CACHE_PATHS = MappingProxyType(
+    {
+        "root": "rgbtrack_cache",
+        "cache": "rgbtrack_cache/{key}",  # one per spec, named by its hash (seg_<hash>: the segmenter's)
+        "meta": "meta.json",  # written last: a cache is complete when it has one
+        "chunk": "chunk_{chunk:05d}.npz",  # each written atomically; an interrupted build resumes
+    }
+)
+
+# ---- the user's cache (relative to user_cache_dir()) --------------------------------------------------------
+USER_CACHE_ENV = "RGBTRACK_CACHE"  # its folder; default $XDG_CACHE_HOME/rgbtrack, else ~/.cache/rgbtrack
+USER_CACHE_PATHS = MappingProxyType(
+    {
+        "templates": "templates",
+        "template_bank": "templates/{key}.npz",  # render.templates.template_bank's file; key: bank_key(...)
+    }
+)
+
+# ---- an evaluation's output folder (relative to OUT of python -m rgbtrack.eval) ----------------------------
+EVAL_PATHS = MappingProxyType(
+    {
+        "metrics": "metrics.json",  # settings, definitions, per method per sequence and pooled (or bop19)
+        "table_md": "table_{name}.md",  # name: tracking | recovery | scale (eval.report)
+        "table_csv": "table_{name}.csv",
+        "plots_dir": "plots",
+        "plot": "plots/{method}_{seq}.png",
+        "compare_plot": "plots/compare_{seq}.png",
+        "heldout_table": "table_heldout.md",  # beside the evaluations of the held-out sets (scripts/ablation.py)
+    }
+)
+
 # ---- BOP results CSV (bop_toolkit's format; R row-major, t in mm) ------------------------------------------
 BOP_RESULTS_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
@@ -108,6 +158,29 @@ def read_gen_manifest(folder: str | os.PathLike) -> dict | None:
         return json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise LayoutError(f"{path}: unreadable gen_data manifest ({e})") from None
+
+
+def as_glob(template: str) -> str:
+    """A path template with each ``{field}`` as ``*``: the glob of every file it names."""
+    return re.sub(r"\{[^{}]*\}", "*", template)
+
+
+def train_cache_dir(data_dir: str | os.PathLike, key: str) -> Path:
+    """The folder of the training cache ``key`` (its spec's ``key()``) in the gen_data folder ``data_dir``."""
+    return Path(data_dir) / CACHE_PATHS["cache"].format(key=key)
+
+
+def user_cache_dir() -> Path:
+    """The user's cache: $RGBTRACK_CACHE, else $XDG_CACHE_HOME/rgbtrack, else ~/.cache/rgbtrack."""
+    if os.environ.get(USER_CACHE_ENV):
+        return Path(os.environ[USER_CACHE_ENV])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rgbtrack"
+
+
+def template_bank_file(key: str, root: str | os.PathLike | None = None) -> Path:
+    """The cache file of the template bank ``key`` (``rgbtrack.render.templates.bank_key``) under ``root``
+    (default: ``user_cache_dir()``)."""
+    return Path(user_cache_dir() if root is None else root) / USER_CACHE_PATHS["template_bank"].format(key=key)
 
 
 def frame_stem(i: int) -> str:

@@ -34,7 +34,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from rgbtrack.config import CONF_DIR
-from rgbtrack.data.layouts import GEN_PATHS, read_gen_manifest
+from rgbtrack.data.layouts import EVAL_PATHS, GEN_PATHS, read_gen_manifest
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import ModelEntry, load_bundle
 
@@ -401,7 +401,7 @@ def eval_table(evals: Mapping[str, str | Path], metric: str = "adds_auc",
     rows: dict[str, dict[str, float]] = {}
     headers = dict(headers or {})
     for key, folder in evals.items():
-        doc = json.loads((Path(folder) / "metrics.json").read_text())
+        doc = json.loads((Path(folder) / EVAL_PATHS["metrics"]).read_text())
         for method, res in doc["methods"].items():
             rows.setdefault(method, {})[key] = res["overall"].get(metric)
         pool = data_pool(doc.get("settings", {}).get("gt") or "")

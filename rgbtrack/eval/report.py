@@ -1,4 +1,5 @@
-"""Evaluation outputs: metrics.json, the paper's tables (Markdown and CSV) and error-over-frames plots.
+"""Evaluation outputs: metrics.json, the paper's tables (Markdown and CSV) and error-over-frames plots, in
+the folder layout ``rgbtrack.data.layouts.EVAL_PATHS``.
 
 Tables (``out/table_*.{md,csv}``), after the RGBTrack paper:
     tracking  Table I: per sequence (and all frames pooled), per method: recall, T.Err (m), R.Err (deg),
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.data.layouts import EVAL_PATHS
 from rgbtrack.eval.sequences import (
     AUC_MAX_M,
     FULL_OCCLUSION_MIN_FRAMES,
@@ -228,7 +230,7 @@ def _json_safe(v):
 
 
 def write_report(out: str | os.PathLike, ev: Evaluation, plots: bool = True, settings: dict | None = None) -> dict:
-    """Write metrics.json, the tables and (plots=True) the plots under ``out``.
+    """Write metrics.json, the tables and (plots=True) the plots under ``out`` (``EVAL_PATHS``).
 
     Returns:
         {"metrics": the metrics dict, "files": [written paths relative to out]}.
@@ -247,7 +249,7 @@ def write_report(out: str | os.PathLike, ev: Evaluation, plots: bool = True, set
                    "full occlusion": f"visible fraction 0 for >= {FULL_OCCLUSION_MIN_FRAMES} frames (BOP copy)",
                    "recover_frames": "frames from the object's return until ADD-S < 0.1 d (null: never)"}
     doc = {"settings": settings or {}, "definitions": definitions, "methods": results}
-    put("metrics.json", (json.dumps(_json_safe(doc), indent=1, allow_nan=False) + "\n").encode())
+    put(EVAL_PATHS["metrics"], (json.dumps(_json_safe(doc), indent=1, allow_nan=False) + "\n").encode())
     tables = {"tracking": (tracking_table(results), "Tracking (recall = ADD-S < 0.1 d over all frames; T.Err, "
                                                     "R.Err: means over frames with a pose; AUC 0..0.1 m)"),
               "recovery": (recovery_table(results), "Recovery after full occlusion (frames from the object's "
@@ -255,15 +257,15 @@ def write_report(out: str | os.PathLike, ev: Evaluation, plots: bool = True, set
               "scale": (scale_table(results), "Scale recovery")}
     for name, (table, title) in tables.items():
         if table is not None:
-            put(f"table_{name}.md", table.markdown(f"**{title}**").encode())
-            put(f"table_{name}.csv", table.csv().encode())
+            put(EVAL_PATHS["table_md"].format(name=name), table.markdown(f"**{title}**").encode())
+            put(EVAL_PATHS["table_csv"].format(name=name), table.csv().encode())
     if plots:
         by_seq: dict[str, list[SequenceErrors]] = {}
         for m, seqs in ev.errors.items():
             for s, e in seqs.items():
-                put(f"plots/{m}_{s}.png", error_plot(e))
+                put(EVAL_PATHS["plot"].format(method=m, seq=s), error_plot(e))
                 by_seq.setdefault(s, []).append(e)
         for s, errs in sorted(by_seq.items()):
             if len(errs) > 1:
-                put(f"plots/compare_{s}.png", compare_plot(errs))
+                put(EVAL_PATHS["compare_plot"].format(seq=s), compare_plot(errs))
     return {"metrics": results, "files": written}

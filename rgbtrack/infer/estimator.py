@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import torch
 
+from rgbtrack.data.layouts import template_bank_file
 from rgbtrack.data.objects import ObjectModel
 from rgbtrack.geometry.camera import project_points
 from rgbtrack.geometry.crop import box_3d, crop_K, crop_window
@@ -22,7 +23,7 @@ from rgbtrack.geometry.masks import box_centre, mask_box
 from rgbtrack.models.bundle import BundleError, load_bundle
 from rgbtrack.models.predictors import CropTarget, PoseRefiner, PoseScorer
 from rgbtrack.models.segmenter import Segmenter
-from rgbtrack.render.templates import ContourModel, template_bank
+from rgbtrack.render.templates import ContourModel, bank_key, template_bank
 
 
 @dataclass
@@ -193,12 +194,14 @@ class PoseEstimator:
 
     def contour_model(self, obj: int, views: int, points: int) -> ContourModel:
         """Object ``obj``'s viewpoint model (the contour step's, and registration's template bank) at
-        ``views`` icosphere subdivisions and ``points`` contour points: from the on-disk cache when it holds
-        one of this very mesh (``template_bank``), else built from renders and cached; kept in memory."""
+        ``views`` icosphere subdivisions and ``points`` contour points: from the user's cache
+        (``template_bank_file``) when it holds one of this very mesh (``template_bank``), else built from renders
+        and cached; kept in memory."""
         key = (obj, int(views), int(points))
         if key not in self._contour_models:
-            o = self.objects[obj]
-            self._contour_models[key] = template_bank(self.renderer, obj, o.mesh, o.radius, int(views), int(points))
+            o, v, p = self.objects[obj], int(views), int(points)
+            path = template_bank_file(bank_key(o.mesh.vertices, o.mesh.faces, v, p))
+            self._contour_models[key] = template_bank(self.renderer, obj, o.mesh, o.radius, v, p, path)
         return self._contour_models[key]
 
     def silhouettes(self, obs: Observation, obj: int, T: np.ndarray) -> Silhouettes:

@@ -21,7 +21,7 @@ tracker undoes it); inside, poses are of the centred mesh.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -70,6 +70,8 @@ class TrackSettings(Configurable):
     area_jump: float
     rotation_check_every: int
     rotation_check_margin: float
+    max_jump: float | None
+    jump_per_frame: float
 
     def __post_init__(self):
         for key, allowed in _CHOICES.items():
@@ -86,6 +88,9 @@ class TrackSettings(Configurable):
             raise ValueError(f"track energy_rate must be in (0, 1], got {self.energy_rate}")
         if self.rotation_check_every < 0:
             raise ValueError(f"track rotation_check_every must be >= 0, got {self.rotation_check_every}")
+        if (self.max_jump is not None and not self.max_jump > 0) or self.jump_per_frame < 0:
+            raise ValueError(f"track max_jump must be > 0 or null and jump_per_frame >= 0, got {self.max_jump}, "
+                             f"{self.jump_per_frame}")
 
 
 @dataclass
@@ -197,6 +202,7 @@ class ObjectTracker:
         self._coasting = 0  # frames in a row reported from the filter alone
         self._histograms: ColorHistograms | None = None  # the contour step's colours of this sequence
         self._energy: float | None = None  # the contour energy's running level while tracking
+        self._trusted: tuple[np.ndarray, int] | None = None  # the last tracked pose and its frame
         if self.depth_cue is not None:
             self.depth_cue.reset()
         self.frame = 0
@@ -237,6 +243,7 @@ class ObjectTracker:
         self._histograms = None
         g = self._commit(self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer))
         self.T, self._energy = g.T, g.energy
+        self._trusted = (g.T, self.frame)
         t = time.perf_counter()
         self.kf.reset(self.T)
         self.sm.reset()
@@ -428,6 +435,7 @@ class ObjectTracker:
                     r = self.settings.energy_rate
                     self._energy = energy if self._energy is None else (1 - r) * self._energy + r * energy
             T_out, predicted = T_ref, False
+            self._trusted = (T_ref, self.frame)
             if self.settings.score_frames and score is None:
                 score = float(self.est.score(obs, self.obj, T_ref[None])[0])
                 timer("networks", t)
@@ -435,6 +443,7 @@ class ObjectTracker:
             T_rec, score = self._recover(obs, T_pred, ms)
             rec = self._commit(self.geometric_steps(obs, T_rec, self._sure_mask()))
             check, render_area = self._check(obs, rec.T, ms, rec.energy)
+            check = self._jump_test(rec.T, check)
             judged, energy = rec.T, rec.energy
             state = self.sm.after_recovery(check)
             timer("recovery", t)
@@ -442,6 +451,7 @@ class ObjectTracker:
                 T_out, predicted = rec.T, False
                 self.kf.reset(rec.T)
                 self._energy = rec.energy
+                self._trusted = (rec.T, self.frame)
                 if self.depth_cue is not None:
                     self.depth_cue.rebase(ms, render_area, self.frame)
         if predicted:
@@ -454,6 +464,18 @@ class ObjectTracker:
                             confidence=conf, area_depth=fused, rotation_switch=switched, refiner=T_net is not None,
                             energy=energy, times=timer.times,
                             refined=None if judged is None else judged @ self.model.T_centred_user)
+
+    def _jump_test(self, T: np.ndarray, check: FrameCheck) -> FrameCheck:
+        """A recovered pose T (4, 4) farther from the last tracked one than the object can have moved
+        (``max_jump`` + ``jump_per_frame`` per frame since, in object diameters) fails "jump": a mask that
+        jumped to a look-alike or a fragment is not the object teleporting."""
+        if self.settings.max_jump is None or self._trusted is None or not check.ok:
+            return check
+        T_last, frame = self._trusted
+        reach = self.model.diameter * (self.settings.max_jump + self.settings.jump_per_frame * (self.frame - frame))
+        if np.linalg.norm(T[:3, 3] - T_last[:3, 3]) <= reach:
+            return check
+        return replace(check, ok=False, reasons=(*check.reasons, "jump"))
 
     def _with_mask(self, obs: Observation) -> Observation:
         return Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)

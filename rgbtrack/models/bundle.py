@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.data.layouts import RUN_PATHS
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.inputs import IN_CHANNELS
 
@@ -25,7 +26,6 @@ BUNDLE_VERSION = 1
 KINDS = ("refiner", "scorer", "segmenter")
 
 
-BUNDLE_FILE = "bundle.pt"  # what a training run writes into its folder
 # Network arguments a recorded config may lack, and the value those networks were built with (the refiner's
 # and the scorer's; the segmenter came later): bundles saved before ``positions`` existed, and configs that
 # leave ``in_channels`` to its one value since the validity channel went (older bundles record it).
@@ -118,9 +118,9 @@ def save_bundle(path: str | Path, entries: dict[str, ModelEntry]) -> Path:
 
 
 def bundle_path(path: str | Path) -> Path:
-    """A bundle file, or a training run folder's bundle.pt."""
+    """A bundle file, or a training run folder's bundle (``RUN_PATHS["bundle"]``: bundle.pt)."""
     path = Path(path)
-    return path / BUNDLE_FILE if path.is_dir() else path
+    return path / RUN_PATHS["bundle"] if path.is_dir() else path
 
 
 def load_bundle(path: str | Path, require: tuple[str, ...] = ()) -> dict[str, ModelEntry]:

@@ -6,8 +6,10 @@ area and the offset of its centroid from the projected object centre, both at 1 
 An in-plane rotation about the optical axis turns the projected contour rigidly, so V views times any
 number of in-plane steps are templates without another render.
 
-``template_bank`` builds one from renders, or loads it from an on-disk cache keyed by the mesh (vertices
-and faces) and the view settings: a cached file of another mesh or other settings is rebuilt, never used.
+``template_bank`` builds one from renders, or loads it from an on-disk cache file keyed by the mesh (vertices
+and faces) and the view settings (``bank_key``): a cached file of another mesh or other settings is rebuilt,
+never used. Where that file lies is the caller's (``rgbtrack.data.layouts.template_bank_file``: the user's
+cache, $RGBTRACK_CACHE/templates/KEY.npz).
 
 ``match_silhouette`` ranks every template against an observed mask before any network runs: each template
 is placed at the depth its own area implies and with its centroid on the mask centroid's ray (exactly, for
@@ -36,7 +38,6 @@ from rgbtrack.geometry.se3 import make_T
 log = logging.getLogger(__name__)
 
 BANK_VERSION = 1  # bump when what a bank file holds, or how it is built, changes
-CACHE_ENV = "RGBTRACK_CACHE"  # where banks are cached (default: $XDG_CACHE_HOME/rgbtrack or ~/.cache/rgbtrack)
 
 
 @dataclass(frozen=True)
@@ -135,13 +136,6 @@ def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int
 # ---- the on-disk cache -------------------------------------------------------------------------------------
 
 
-def cache_dir() -> Path:
-    """Where template banks are cached: $RGBTRACK_CACHE, else $XDG_CACHE_HOME/rgbtrack, else ~/.cache/rgbtrack."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rgbtrack"
-
-
 def bank_key(vertices: np.ndarray, faces: np.ndarray, subdivisions: int, n_points: int) -> str:
     """The cache key of a bank: the mesh's geometry (metres, centred) and the view settings."""
     h = hashlib.sha256(f"bank{BANK_VERSION}:{subdivisions}:{n_points}:".encode())
@@ -181,15 +175,17 @@ def _load(path: Path, key: str) -> ContourModel | None:
 
 
 def template_bank(renderer, mesh_id: int, mesh, radius: float, subdivisions: int, n_points: int,
-                  cache: Path | None | bool = True) -> ContourModel:
-    """Object ``mesh_id``'s contour model, loaded from the cache when one was built for this very mesh
-    (``mesh``: its centred trimesh in metres, as the renderer holds it) and these settings, else built
-    (``build_contour_model``) and cached. cache: a folder, True for ``cache_dir()``, False for none.
+                  cache: str | os.PathLike | None) -> ContourModel:
+    """Object ``mesh_id``'s contour model, loaded from the cache file ``cache`` when it holds one built for
+    this very mesh (``mesh``: its centred trimesh in metres, as the renderer holds it) and these settings,
+    else built (``build_contour_model``) and written there; None: built, never cached. The caller names the
+    file, by ``bank_key`` of the same mesh and settings (``rgbtrack.data.layouts.template_bank_file``); a file
+    that holds another key's bank is rebuilt, never used.
     A model just built is returned at the cache's precision, so poses never depend on whether it was cached."""
     key = bank_key(mesh.vertices, mesh.faces, subdivisions, n_points)
-    if cache is False:
+    if cache is None:
         return _from_stored(_stored(build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)))
-    path = (cache_dir() if cache is True or cache is None else Path(cache)) / "templates" / f"{key}.npz"
+    path = Path(cache)
     if path.exists() and (model := _load(path, key)) is not None:
         return model
     model = _from_stored(_stored(build_contour_model(renderer, mesh_id, radius, subdivisions, n_points)))

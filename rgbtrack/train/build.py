@@ -16,7 +16,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
 from rgbtrack.config import build, plain, value
-from rgbtrack.data.layouts import read_gen_manifest
+from rgbtrack.data.layouts import read_gen_manifest, train_cache_dir
 from rgbtrack.data.objects import load_dataset_objects
 from rgbtrack.errors import ConfigError
 from rgbtrack.models.bundle import LEGACY_NET, BundleError, load_bundle, weights_digest
@@ -25,7 +25,6 @@ from rgbtrack.train.augment import AugmentSpec
 from rgbtrack.train.loop import Hardware, LoopSettings, Trainer, TrainError, init_distributed
 from rgbtrack.train.losses import LOSS_NORMS
 from rgbtrack.train.samples import (
-    CACHE_DIR,
     CacheGenerations,
     CacheSpec,
     HypothesisSpec,
@@ -198,17 +197,17 @@ def run_segmenter(cfg: DictConfig, hw: Hardware, loop: LoopSettings, augment: Au
             build_seg_cache(data, spec, progress=bool(cfg.progress))
     if dist.is_initialized():
         dist.barrier()
-    cache = load_seg_cache(data / CACHE_DIR / specs[0].key())
+    cache_dir = train_cache_dir(data, specs[0].key())
+    cache = load_seg_cache(cache_dir)
     cache_s = time.perf_counter() - t0
     val = None
     if lead:
-        frames = task.val_frames(load_seg_cache(data / CACHE_DIR / specs[1].key()), value(cfg.model, "val_frames", int),
-                                 value(cfg, "seed", int))
+        val_cache = load_seg_cache(train_cache_dir(data, specs[1].key()))
+        frames = task.val_frames(val_cache, value(cfg.model, "val_frames", int), value(cfg, "seed", int))
         val = (frames, lambda: None)
         log.info("segmenter cache %s: %d frames, %.2f GB, ready in %.1f s; %d validation frames", specs[0].key(),
                  len(cache["rgb"]), cache_nbytes(cache) / 1e9, cache_s, len(frames))
-    prov = provenance(cfg, data, data / CACHE_DIR / specs[0].key(), len(cache["rgb"]), train_scenes, val_scenes,
-                      objects)
+    prov = provenance(cfg, data, cache_dir, len(cache["rgb"]), train_scenes, val_scenes, objects)
     trainer = Trainer(task, net, cache, Path(cfg.out), loop, hw, augment, value(cfg, "seed", int), val=val,
                       provenance=prov, progress=bool(cfg.progress), init=cfg.get("init"))
     t1 = time.perf_counter()
@@ -235,7 +234,7 @@ def run(cfg: DictConfig) -> dict:
     task, net, hyp, train_scenes, val_scenes, spec = pair_setup(cfg, ds, objects, hyp_refiner)
     lead = not dist.is_initialized() or dist.get_rank() == 0
     t0 = time.perf_counter()
-    cache_dir = data / CACHE_DIR / spec.key()
+    cache_dir = train_cache_dir(data, spec.key())
     if lead:
         build_cache(data, spec, progress=bool(cfg.progress), refiner=hyp_refiner)
     if dist.is_initialized():

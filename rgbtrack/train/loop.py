@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from rgbtrack.config import Configurable
 from rgbtrack.data.io import write_bytes_atomic
+from rgbtrack.data.layouts import RUN_PATHS, as_glob
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.models.bundle import BundleError, ModelEntry, build_net, load_bundle, save_bundle, with_legacy
 from rgbtrack.models.info import count_parameters
@@ -123,7 +124,7 @@ class Trainer:
         task: RefinerTask or ScorerTask.
         net: constructor arguments of the network.
         cache: the training cache (see samples.load_cache), or the CacheGenerations that give each step's.
-        run_dir: checkpoints/, tb/ and bundle.pt go here.
+        run_dir: the run's folder (``RUN_PATHS``: checkpoints/, tb/ and bundle.pt).
         val: (frames, renderer factory) for validation, or None.
         provenance: written into the bundle (data folder, config...).
         init: a bundle or run folder whose weights a new run starts from (a resumed run keeps its own).
@@ -163,9 +164,13 @@ class Trainer:
 
     # ---- checkpoints ------------------------------------------------------------------------------------
 
+    def path(self, key: str, **fmt) -> Path:
+        """The file or folder ``RUN_PATHS[key]`` of this run."""
+        return self.run_dir / RUN_PATHS[key].format(**fmt)
+
     @property
     def ckpt_dir(self) -> Path:
-        return self.run_dir / "checkpoints"
+        return self.path("checkpoints")
 
     def _state(self) -> dict:
         """Tensors and plain values only, so that a checkpoint loads with ``weights_only=True`` (no code runs
@@ -184,17 +189,17 @@ class Trainer:
         buf = io.BytesIO()
         torch.save(self._state(), buf)
         data = buf.getvalue()
-        write_bytes_atomic(self.ckpt_dir / f"step_{self.step:07d}.pt", data)
-        write_bytes_atomic(self.ckpt_dir / "last.pt", data)
+        write_bytes_atomic(self.path("checkpoint", step=self.step), data)
+        write_bytes_atomic(self.path("last"), data)
         if best:
-            write_bytes_atomic(self.ckpt_dir / "best.pt", data)
-        old = sorted(self.ckpt_dir.glob("step_*.pt"))[: -self.loop.keep_checkpoints or None]
+            write_bytes_atomic(self.path("best"), data)
+        old = sorted(self.run_dir.glob(as_glob(RUN_PATHS["checkpoint"])))[: -self.loop.keep_checkpoints or None]
         for p in old:
             p.unlink(missing_ok=True)
 
     def resume(self) -> bool:
         """Load ``checkpoints/last.pt`` when the run folder has one; refuse a run of another network."""
-        path = self.ckpt_dir / "last.pt"
+        path = self.path("last")
         if not path.is_file():
             return False
         try:
@@ -312,7 +317,7 @@ class Trainer:
         # A checkpoint at step N follows that step's logs: a resumed run drops only what came after it.
         self.tb = None
         if lead:
-            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resumed else None)
+            self.tb = SummaryWriter(str(self.path("tb")), purge_step=self.step + 1 if resumed else None)
         if lead:
             self.provenance["model"] = self.task.describe(self.model)
             log.info("%s%s; %d cache items; %d processes; %s on %s", self.provenance["model"],
@@ -342,7 +347,7 @@ class Trainer:
 
     def export_bundle(self) -> Path:
         """RUNDIR/bundle.pt with the best validated weights (the last ones without validation)."""
-        best_path = self.ckpt_dir / "best.pt"
+        best_path = self.path("best")
         state = (torch.load(best_path, map_location="cpu", weights_only=True)["model"] if best_path.is_file()
                  else self.model.state_dict())
         prov = {**self.provenance, "steps": self.step, "samples_seen": self.step * self.loop.batch_size * self.world,
@@ -352,7 +357,7 @@ class Trainer:
                 "parameters": count_parameters(self.model), "best": self.best, "last_val": self.last_val}
         entry = ModelEntry(kind=self.task.kind, net=self.net_args, inputs=self.task.inputs, state_dict=state,
                            provenance=_plain(prov))
-        return save_bundle(self.run_dir / "bundle.pt", {self.task.kind: entry})
+        return save_bundle(self.path("bundle"), {self.task.kind: entry})
 
 
 

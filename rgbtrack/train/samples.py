@@ -23,6 +23,7 @@ from tqdm import tqdm
 from rgbtrack.config import conf_defaults
 from rgbtrack.data.bop import BopDataset, BopFormatError
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
+from rgbtrack.data.layouts import CACHE_PATHS, template_bank_file, train_cache_dir
 from rgbtrack.data.objects import ObjectSet, load_dataset_objects
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.geometry.camera import poses_on_ray
@@ -41,7 +42,6 @@ from rgbtrack.train.perturb import (
     symmetric_rotation_error,
 )
 
-CACHE_DIR = "rgbtrack_cache"
 # 2: targets in the centred mesh frame, symmetries in metres, the renderer in the key
 # 3: mask_B, the observed instance's visible mask in each crop (background swap at training time)
 # 4: scorer groups from the refined grid (HypothesisSpec.source), labels that may count translation
@@ -214,7 +214,7 @@ def registration_hypotheses(spec: HypothesisSpec, T_gt: np.ndarray, symmetries: 
     views, points = _REGISTER["bank_views"], _REGISTER["bank_points"]
     key = bank_key(mesh.vertices, mesh.faces, views, points)
     if key not in _BANKS:  # read once per mesh and process, not once per training item
-        _BANKS[key] = template_bank(renderer, mesh_id, mesh, radius, views, points)
+        _BANKS[key] = template_bank(renderer, mesh_id, mesh, radius, views, points, template_bank_file(key))
     return template_hypotheses(T_gt, symmetries, mask, K, rng, spec, refine, _BANKS[key])
 
 
@@ -358,14 +358,15 @@ def cache_renderer(spec: CacheSpec, objects: ObjectSet):
 
 
 def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=None) -> Path:
-    """Render the cache of ``spec`` under ``data_dir/rgbtrack_cache/<hash>`` unless it is complete; returns it.
+    """Render the cache of ``spec`` into ``train_cache_dir(data_dir, spec.key())`` (``CACHE_PATHS``:
+    DATA/rgbtrack_cache/<hash>) unless it is complete; returns it.
 
     Each chunk of instances is one .npz written atomically and seeded by (seed, chunk), so a rerun after
     an interruption renders only the missing chunks and gives the same bytes.
     refiner: a ModelEntry (``load_bundle``) whose weights (spec.refiner) refine grid hypotheses.
     """
-    out = data_dir / CACHE_DIR / spec.key()
-    meta_path = out / "meta.json"
+    out = train_cache_dir(data_dir, spec.key())
+    meta_path = out / CACHE_PATHS["meta"]
     if meta_path.is_file():
         return out
     t0 = time.perf_counter()
@@ -383,7 +384,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
         ref = PoseRefiner(refiner.build(), renderer, refiner.inputs)
     chunks = [instances[i : i + spec.chunk_instances] for i in range(0, len(instances), spec.chunk_instances)]
     out.mkdir(parents=True, exist_ok=True)
-    todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
+    todo = [c for c in range(len(chunks)) if not (out / CACHE_PATHS["chunk"].format(chunk=c)).is_file()]
     bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc="cache", unit="inst", disable=not progress)
     for c in todo:
         rng = np.random.default_rng(spec.chunk_seed(c))
@@ -394,7 +395,7 @@ def build_cache(data_dir: Path, spec: CacheSpec, progress: bool = True, refiner=
                       for _ in range(spec.per_instance)]
             bar.update(1)
         arrays = {k: np.stack([it[k] for it in items]) for k in FIELDS if items[0][k] is not None}
-        write_bytes_atomic(out / f"chunk_{c:05d}.npz", npz_bytes(arrays))
+        write_bytes_atomic(out / CACHE_PATHS["chunk"].format(chunk=c), npz_bytes(arrays))
     bar.close()
     write_json_atomic(meta_path, {"version": CACHE_VERSION, "spec": asdict(spec), "chunks": len(chunks),
                                   "items": len(instances) * spec.per_instance, "data": str(data_dir),
@@ -425,7 +426,7 @@ class CacheGenerations:
         return step // self.refresh_every if self.refresh_every else 0
 
     def path(self, generation: int) -> Path:
-        return self.data_dir / CACHE_DIR / replace(self.spec, generation=generation).key()
+        return train_cache_dir(self.data_dir, replace(self.spec, generation=generation).key())
 
     def at(self, step: int) -> dict[str, np.ndarray]:
         """The cache of ``step``'s generation (loaded once per generation)."""
@@ -433,14 +434,14 @@ class CacheGenerations:
         if g != self._generation:
             self._cache = None  # one generation in memory at a time
             spec = replace(self.spec, generation=g)
-            built = (self.path(g) / "meta.json").is_file()
+            built = (self.path(g) / CACHE_PATHS["meta"]).is_file()
             t0 = time.perf_counter()
             if self.lead:
                 build_cache(self.data_dir, spec, self.progress, self.refiner)
             if dist.is_initialized():
                 dist.barrier()  # the other processes read the generation the lead renders
             if not built:
-                self.rendered_items += int(json.loads((self.path(g) / "meta.json").read_text())["items"])
+                self.rendered_items += int(json.loads((self.path(g) / CACHE_PATHS["meta"]).read_text())["items"])
                 self.render_seconds += time.perf_counter() - t0
             self._cache = load_cache(self.path(g))
             old = self._generation
@@ -468,10 +469,10 @@ def load_cache(cache_dir: Path) -> dict[str, np.ndarray]:
     """All chunks of a complete cache, concatenated: {field: (N, L, ...) array} (radius, obj_id, ids: (N, ...)).
 
     depth_B is there only for caches built with_depth."""
-    meta = json.loads((cache_dir / "meta.json").read_text())
+    meta = json.loads((cache_dir / CACHE_PATHS["meta"]).read_text())
     parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
     for c in range(meta["chunks"]):
-        path = cache_dir / f"chunk_{c:05d}.npz"
+        path = cache_dir / CACHE_PATHS["chunk"].format(chunk=c)
         try:
             with np.load(path) as z:
                 for k in FIELDS:

@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.io import write_bytes_atomic, write_json_atomic
+from rgbtrack.data.layouts import CACHE_PATHS, train_cache_dir
 from rgbtrack.geometry.masks import mask_box, mask_iou
 from rgbtrack.models.segmenter import (
     MIN_WINDOW_PX,
@@ -39,7 +40,7 @@ from rgbtrack.models.segmenter import (
     window_affine,
 )
 from rgbtrack.train.augment import AugmentSpec, augment_rgb, background_banks
-from rgbtrack.train.samples import CACHE_DIR, TrainDataError, npz_bytes
+from rgbtrack.train.samples import TrainDataError, npz_bytes
 
 SEG_CACHE_VERSION = 3  # 2: the frames at twice input_hw too (tracking windows are cut from them); 3: amodal masks
 HI = 2  # the high-resolution copy's scale over input_hw
@@ -81,9 +82,10 @@ def resize_frame(rgb: np.ndarray, masks: np.ndarray, hw: tuple[int, int]) -> tup
 
 
 def build_seg_cache(data_dir: Path, spec: SegCacheSpec, progress: bool = True) -> Path:
-    """Read the frames of ``spec`` into ``data_dir/rgbtrack_cache/seg_<hash>/`` unless complete; returns it."""
-    out = data_dir / CACHE_DIR / spec.key()
-    if (out / "meta.json").is_file():
+    """Read the frames of ``spec`` into ``train_cache_dir(data_dir, spec.key())`` (``CACHE_PATHS``:
+    DATA/rgbtrack_cache/seg_<hash>/) unless complete; returns it."""
+    out = train_cache_dir(data_dir, spec.key())
+    if (out / CACHE_PATHS["meta"]).is_file():
         return out
     t0 = time.perf_counter()
     ds = BopDataset(data_dir)
@@ -92,7 +94,7 @@ def build_seg_cache(data_dir: Path, spec: SegCacheSpec, progress: bool = True) -
         raise TrainDataError(f"{data_dir}: no frames in scenes {list(spec.scene_ids)[:5]}...")
     chunks = [frames[i:i + spec.chunk_frames] for i in range(0, len(frames), spec.chunk_frames)]
     out.mkdir(parents=True, exist_ok=True)
-    todo = [c for c in range(len(chunks)) if not (out / f"chunk_{c:05d}.npz").is_file()]
+    todo = [c for c in range(len(chunks)) if not (out / CACHE_PATHS["chunk"].format(chunk=c)).is_file()]
     bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc="segmenter cache", unit="frame", disable=not progress)
     hi = (spec.input_hw[0] * HI, spec.input_hw[1] * HI)
     for c in todo:
@@ -106,11 +108,12 @@ def build_seg_cache(data_dir: Path, spec: SegCacheSpec, progress: bool = True) -
                 parts["mask" + suffix].append(m)
             parts["amodal_hi"].append(resize_frame(f.rgb, frame_masks(f, spec.obj_ids, visible=False), hi)[1])
             bar.update(1)
-        write_bytes_atomic(out / f"chunk_{c:05d}.npz", npz_bytes({k: np.stack(v) for k, v in parts.items()}))
+        arrays = {k: np.stack(v) for k, v in parts.items()}
+        write_bytes_atomic(out / CACHE_PATHS["chunk"].format(chunk=c), npz_bytes(arrays))
     bar.close()
-    write_json_atomic(out / "meta.json", {"version": SEG_CACHE_VERSION, "spec": asdict(spec), "chunks": len(chunks),
-                                          "frames": len(frames), "data": str(data_dir),
-                                          "build_seconds": round(time.perf_counter() - t0, 1)})
+    write_json_atomic(out / CACHE_PATHS["meta"], {"version": SEG_CACHE_VERSION, "spec": asdict(spec),
+                                                  "chunks": len(chunks), "frames": len(frames), "data": str(data_dir),
+                                                  "build_seconds": round(time.perf_counter() - t0, 1)})
     return out
 
 
@@ -120,10 +123,10 @@ SEG_FIELDS = ("rgb", "mask", "rgb_hi", "mask_hi", "amodal_hi")
 def load_seg_cache(cache_dir: Path) -> dict[str, np.ndarray]:
     """{"rgb": (N, h, w, 3) uint8, "mask": (N, C, h, w) bool, "rgb_hi", "mask_hi": the same at HI times the
     size, "amodal_hi": the amodal masks at that size} of a complete segmenter cache."""
-    meta = json.loads((cache_dir / "meta.json").read_text())
+    meta = json.loads((cache_dir / CACHE_PATHS["meta"]).read_text())
     parts: dict[str, list] = {k: [] for k in SEG_FIELDS}
     for c in range(meta["chunks"]):
-        path = cache_dir / f"chunk_{c:05d}.npz"
+        path = cache_dir / CACHE_PATHS["chunk"].format(chunk=c)
         try:
             with np.load(path) as z:
                 for k in SEG_FIELDS:

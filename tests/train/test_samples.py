@@ -91,11 +91,11 @@ def test_grid_groups_need_what_they_use():
                         lambda T: T)
 
 
-def test_template_groups_are_the_matchers_candidates_and_depth_negatives(tmp_path):
+def test_template_groups_are_the_matchers_candidates_and_depth_negatives():
     obj = load_object(builtin_object("box"), units="m")
     r = make_renderer("mujoco")
     r.set_meshes([obj.mesh])
-    bank = template_bank(r, 0, obj.mesh, obj.radius, 2, 48, cache=tmp_path)
+    bank = template_bank(r, 0, obj.mesh, obj.radius, 2, 48, cache=None)
     spec = HypothesisSpec(group_size=10, n_depth=3, positive_deg=15.0, depth_std=0.1, refine_iterations=1,
                           pos_trans_frac=0.25, source="templates")
     T_gt = _truth(3)
