@@ -36,15 +36,18 @@ from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 
 # The paper as written: Algorithm 1, the regression refiner every frame from the last pose, the colour
-# 2D tracker, no contour or feature step, the paper's filter. Each row after it adds one piece, in the order
-# they were built; "rgbtrack" is the default (all of them, and the tracker's own additions: start from the
-# prediction, mask-area depth, damped coasting, an anisotropic filter).
+# 2D tracker, no contour or feature step, the paper's filter. Each "+" row adds one piece to the row above
+# (registration from silhouette candidates first, so one row only pays Algorithm 1's minute a frame 0);
+# "+contour" is the feature and contour steps with the contour energy as a loss test; "+on_demand" runs
+# the refiner only when the contour step falls behind. "rgbtrack" is the default: the pieces up to
+# "+contour" and the tracker's own additions (start from the prediction, mask-area depth, damped coasting,
+# an anisotropic filter).
 PAPER = ["mode=paper", "contour.use=false", "features.use=false", "mask_tracker.kind=color"]
 # name: (bundle: "regression" (the previous recipe's) or "" (the bundle= argument), untrained, overrides)
 RUNS = {
     "paper": ("regression", False, PAPER),
-    "+segmenter": ("regression", False, [*PAPER[:-1], "mask_tracker.kind=auto"]),
-    "+templates": ("regression", False, [*PAPER[:-1], "register.method=templates"]),
+    "+templates": ("regression", False, [*PAPER, "register.method=templates"]),
+    "+segmenter": ("regression", False, [*PAPER[:-1], "register.method=templates"]),
     "+flow_refiner": ("", False, [*PAPER[:-1], "register.method=templates"]),
     "+contour": ("", False, ["mode=paper", "register.method=templates"]),
     "+on_demand": ("", False, ["mode=paper", "register.method=templates", "track.refiner=on_demand"]),

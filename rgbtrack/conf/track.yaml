@@ -51,11 +51,10 @@ track:              # rgbtrack.infer.tracker.TrackSettings (the mode files chang
   iterations: 1         # the refiner's iterations when it runs
   start: prediction     # refine from the filter's "prediction" or the "last" pose (the paper)
   refiner: always       # always (every tracked frame, the paper) | on_demand (only when the contour step alone
-                        # falls behind: its energy rises or the pose disagrees with the mask)
+                        # falls behind: its energy rises or the pose disagrees with the mask; faster, tracked
+                        # worse: docs/results.md#the-tracker-rebuilt-one-table)
   energy_rise: 0.2      # on_demand: the contour energy may rise this much (relative) over its running level ...
   energy_rate: 0.1      # ... a moving average over the tracked frames, at this rate
-  noise: fixed          # the filter's measurement noise: fixed (kalman.r_*) | contour (the contour step's Hessian)
-  noise_scale: 1.0      # contour: the inverse Hessian times this
   recovery_hypotheses: 20
   recovery_iterations: 1
   score_frames: false   # also score each tracked pose (one more network pass per frame)
@@ -67,13 +66,11 @@ track:              # rgbtrack.infer.tracker.TrackSettings (the mode files chang
   area_jump: 0.06       # log(mask / rendered area) moving faster than this per frame is occlusion: not fused
   rotation_check_every: 0     # every N tracked frames re-score against grid rotations > 30 deg away (0 = off)
   rotation_check_margin: 0.5  # an alternative's score must beat the pose's by this much
-  max_jump: null        # a recovered pose farther than this many diameters from the last tracked one ...
-  jump_per_frame: 0.5   # ... plus this many per frame since, is refused ("jump"; null: no such test)
 thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40
   theta1_px: 50.0
   theta2: 0.5
-  max_energy: null      # the contour energy above which a pose is lost (null: not tested)
+  max_energy: 0.55      # the contour energy above which a pose fails (tested where the contour step ran; null: not)
   min_confidence: 0.5   # a 2D tracker's mask less confident than this is no mask (the learned tracker reports one)
 kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_trans: 0.005

@@ -12,6 +12,7 @@ from rgbtrack.data.layouts import EVAL_PATHS
 from rgbtrack.eval.bop_results import evaluate_bop
 from rgbtrack.eval.report import write_report
 from rgbtrack.eval.sequences import evaluate
+from rgbtrack.render import renderer_from_config
 
 
 def run(cfg: DictConfig) -> dict:
@@ -20,7 +21,7 @@ def run(cfg: DictConfig) -> dict:
     pred a .csv file: BOP19 AR of BOP results against the BOP dataset ``gt`` (split ``split``), into
     OUT/metrics.json (``EVAL_PATHS["metrics"]``)."""
     if str(cfg.pred).endswith(".csv"):
-        res = evaluate_bop(cfg.pred, cfg.gt, cfg.split, cfg.renderer.backend)
+        res = evaluate_bop(cfg.pred, cfg.gt, cfg.split, renderer_from_config(cfg.renderer))
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         write_json_atomic(Path(cfg.out) / EVAL_PATHS["metrics"],
                           {"bop19": res, "pred": str(cfg.pred), "gt": str(cfg.gt)})

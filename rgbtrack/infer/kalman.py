@@ -167,28 +167,22 @@ class PoseKalman:
         """The filter of the ``kalman`` node of conf/track.yaml, updated by ``node`` and ``overrides``."""
         return cls(**{**conf_defaults("track.yaml", "kalman"), **(plain(node) or {}), **overrides})
 
-    def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None,
-               cov: np.ndarray | None = None) -> np.ndarray:
+    def update(self, T_meas: np.ndarray, r_trans: float | None = None, r_rot: float | None = None) -> np.ndarray:
         """Fuse a measured pose (4, 4) and return the filtered pose (4, 4).
 
         r_trans (m) and r_rot (rad) override the constructor's measurement stds for this call, e.g. to
-        trust a low-scoring refinement less; cov (6, 6): the measurement's full covariance (translation,
-        then rotation vector) instead, e.g. from the contour step's Hessian.
+        trust a low-scoring refinement less. (A covariance from the contour step's Hessian tracked worse:
+        docs/results.md#the-tracker-rebuilt-one-table.)
         """
         self._require_init()
         T_meas = _check_pose(T_meas, "T_meas")
-        if cov is not None:
-            R_meas = np.asarray(cov, np.float64)
-            if R_meas.shape != (6, 6) or not np.isfinite(R_meas).all():
-                raise ValueError(f"a measurement covariance must be a finite (6, 6) matrix, got {R_meas.shape}")
-        else:
-            r_trans = self.r_trans if r_trans is None else float(r_trans)
-            r_rot = self.r_rot if r_rot is None else float(r_rot)
-            if not (r_trans > 0 and r_rot > 0):
-                raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
-            R_meas = np.zeros((6, 6))
-            R_meas[:3, :3] = self.translation_cov(T_meas[:3, 3], r_trans)
-            R_meas[3:, 3:] = r_rot**2 * np.eye(3)
+        r_trans = self.r_trans if r_trans is None else float(r_trans)
+        r_rot = self.r_rot if r_rot is None else float(r_rot)
+        if not (r_trans > 0 and r_rot > 0):
+            raise ValueError(f"measurement stds must be positive, got r_trans={r_trans}, r_rot={r_rot}")
+        R_meas = np.zeros((6, 6))
+        R_meas[:3, :3] = self.translation_cov(T_meas[:3, 3], r_trans)
+        R_meas[3:, 3:] = r_rot**2 * np.eye(3)
 
         # phi is 0 before the update, so the rotation innovation is the residual itself.
         residual = (Rotation.from_matrix(T_meas[:3, :3]) * self._R.inv()).as_rotvec()

@@ -81,7 +81,7 @@ class FrameCheck:
         visible: mask_area >= min_mask_area, and the 2D tracker's confidence >= min_confidence where it has one.
         ok: visible and every available test passed.
         reasons: names of the failed tests, from "mask_small", "low_confidence", "center_jump", "area_gap",
-            "contour_energy"; the tracker adds "jump" for a recovered pose too far from the last tracked one.
+            "contour_energy".
         confidence: the 2D tracker's confidence, None for a tracker without one.
     """
 

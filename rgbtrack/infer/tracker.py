@@ -9,8 +9,8 @@ Per frame and object (``ObjectTracker``; ``MultiTracker.step`` runs one frame fo
    above its running level or the pose disagrees with the mask; then the feature and contour steps follow
    it, and the pose of lower contour energy is kept (``refiner: always`` runs it every frame, as the paper);
 3. the loss tests compare the pose with the independent mask (theta1, theta2), the mask's confidence and
-   the contour energy (``rgbtrack.infer.state``); the filter fuses the pose, with the contour step's
-   Hessian as its noise (``noise: contour``), and the mask-area depth (``rgbtrack.infer.depth_cue``);
+   the contour energy (``rgbtrack.infer.state``); the filter fuses the pose and the mask-area depth
+   (``rgbtrack.infer.depth_cue``);
 4. LOST reports the filter's prediction; RECOVERING re-registers around it (``rgbtrack.infer.recovery``)
    and accepts the result only if it passes the same tests.
 
@@ -21,7 +21,7 @@ tracker undoes it); inside, poses are of the centred mesh.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -40,7 +40,7 @@ from rgbtrack.infer.register import Registrar
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
 from rgbtrack.render.templates import ContourModel
 
-_CHOICES = {"start": ("prediction", "last"), "refiner": ("always", "on_demand"), "noise": ("fixed", "contour"),
+_CHOICES = {"start": ("prediction", "last"), "refiner": ("always", "on_demand"),
             "theta1_ref": ("estimate", "prediction")}
 
 
@@ -57,8 +57,6 @@ class TrackSettings(Configurable):
     refiner: str
     energy_rise: float
     energy_rate: float
-    noise: str
-    noise_scale: float
     recovery_hypotheses: int
     recovery_iterations: int
     score_frames: bool
@@ -70,8 +68,6 @@ class TrackSettings(Configurable):
     area_jump: float
     rotation_check_every: int
     rotation_check_margin: float
-    max_jump: float | None
-    jump_per_frame: float
 
     def __post_init__(self):
         for key, allowed in _CHOICES.items():
@@ -81,16 +77,13 @@ class TrackSettings(Configurable):
             raise ValueError(f"track iterations must be >= 1, got {self.iterations}")
         if not 0.0 <= self.coast_z_damping <= 1.0:
             raise ValueError(f"track coast_z_damping must be in [0, 1], got {self.coast_z_damping}")
-        for key in ("area_std", "area_jump", "noise_scale", "energy_rise"):
+        for key in ("area_std", "area_jump", "energy_rise"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"track {key} must be > 0, got {getattr(self, key)}")
         if not 0 < self.energy_rate <= 1:
             raise ValueError(f"track energy_rate must be in (0, 1], got {self.energy_rate}")
         if self.rotation_check_every < 0:
             raise ValueError(f"track rotation_check_every must be >= 0, got {self.rotation_check_every}")
-        if (self.max_jump is not None and not self.max_jump > 0) or self.jump_per_frame < 0:
-            raise ValueError(f"track max_jump must be > 0 or null and jump_per_frame >= 0, got {self.max_jump}, "
-                             f"{self.jump_per_frame}")
 
 
 @dataclass
@@ -202,7 +195,6 @@ class ObjectTracker:
         self._coasting = 0  # frames in a row reported from the filter alone
         self._histograms: ColorHistograms | None = None  # the contour step's colours of this sequence
         self._energy: float | None = None  # the contour energy's running level while tracking
-        self._trusted: tuple[np.ndarray, int] | None = None  # the last tracked pose and its frame
         if self.depth_cue is not None:
             self.depth_cue.reset()
         self.frame = 0
@@ -243,7 +235,6 @@ class ObjectTracker:
         self._histograms = None
         g = self._commit(self.geometric_steps(obs, reg.T_cam_obj, obs.mask, timer))
         self.T, self._energy = g.T, g.energy
-        self._trusted = (g.T, self.frame)
         t = time.perf_counter()
         self.kf.reset(self.T)
         self.sm.reset()
@@ -365,19 +356,6 @@ class ObjectTracker:
         area = float(sil.area[0])
         return check_frame(ms.area, ms.centre, centre, area, self.th, self._confidence(), energy), area
 
-    def _noise(self, g: _Geometry) -> np.ndarray | None:
-        """(6, 6) the measurement's covariance (translation, rotation) from the contour step's Hessian
-        (``noise: contour``), its eigenvalues held within 1/10 and 10 times the filter's fixed stds; None:
-        the fixed noise."""
-        if self.settings.noise != "contour" or g.contour is None or not np.isfinite(g.contour.hessian).all():
-            return None
-        H = g.contour.hessian[[3, 4, 5, 0, 1, 2]][:, [3, 4, 5, 0, 1, 2]]  # (rotation, translation) -> (t, r)
-        d = np.array([self.kf.r_trans] * 3 + [self.kf.r_rot] * 3)
-        # in units of the fixed stds, where the floor and ceiling are isotropic
-        w, V = np.linalg.eigh(d[:, None] * H * d[None, :])
-        var = np.clip(self.settings.noise_scale / np.maximum(w, 1e-12), 1e-2, 1e2)
-        return d[:, None] * ((V * var) @ V.T) * d[None, :]
-
     def finish(self, p: _Pending, T_net: np.ndarray | None) -> FrameResult:
         """Loss tests, state change, filter, recovery for a begun frame; ``T_net`` (4, 4): the network
         step's pose when it ran. -> the frame's result."""
@@ -425,7 +403,7 @@ class ObjectTracker:
             if switched:
                 self.kf.reset(T_ref)
             else:
-                self.kf.update(T_ref, cov=self._noise(g))
+                self.kf.update(T_ref)
                 # the area's trusted ratio is kept up to date either way: recovery's depth tests rely on it
                 d = None if self.depth_cue is None else self.depth_cue.distance(T_ref, ms, render_area, self.frame)
                 if d is not None and self.settings.area_depth:
@@ -435,7 +413,6 @@ class ObjectTracker:
                     r = self.settings.energy_rate
                     self._energy = energy if self._energy is None else (1 - r) * self._energy + r * energy
             T_out, predicted = T_ref, False
-            self._trusted = (T_ref, self.frame)
             if self.settings.score_frames and score is None:
                 score = float(self.est.score(obs, self.obj, T_ref[None])[0])
                 timer("networks", t)
@@ -443,7 +420,6 @@ class ObjectTracker:
             T_rec, score = self._recover(obs, T_pred, ms)
             rec = self._commit(self.geometric_steps(obs, T_rec, self._sure_mask()))
             check, render_area = self._check(obs, rec.T, ms, rec.energy)
-            check = self._jump_test(rec.T, check)
             judged, energy = rec.T, rec.energy
             state = self.sm.after_recovery(check)
             timer("recovery", t)
@@ -451,7 +427,6 @@ class ObjectTracker:
                 T_out, predicted = rec.T, False
                 self.kf.reset(rec.T)
                 self._energy = rec.energy
-                self._trusted = (rec.T, self.frame)
                 if self.depth_cue is not None:
                     self.depth_cue.rebase(ms, render_area, self.frame)
         if predicted:
@@ -464,18 +439,6 @@ class ObjectTracker:
                             confidence=conf, area_depth=fused, rotation_switch=switched, refiner=T_net is not None,
                             energy=energy, times=timer.times,
                             refined=None if judged is None else judged @ self.model.T_centred_user)
-
-    def _jump_test(self, T: np.ndarray, check: FrameCheck) -> FrameCheck:
-        """A recovered pose T (4, 4) farther from the last tracked one than the object can have moved
-        (``max_jump`` + ``jump_per_frame`` per frame since, in object diameters) fails "jump": a mask that
-        jumped to a look-alike or a fragment is not the object teleporting."""
-        if self.settings.max_jump is None or self._trusted is None or not check.ok:
-            return check
-        T_last, frame = self._trusted
-        reach = self.model.diameter * (self.settings.max_jump + self.settings.jump_per_frame * (self.frame - frame))
-        if np.linalg.norm(T[:3, 3] - T_last[:3, 3]) <= reach:
-            return check
-        return replace(check, ok=False, reasons=(*check.reasons, "jump"))
 
     def _with_mask(self, obs: Observation) -> Observation:
         return Observation(obs.rgb, obs.K, mask=self.last_mask, source=obs.source)

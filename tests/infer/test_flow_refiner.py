@@ -13,7 +13,7 @@ from rgbtrack.train.perturb import perturb_poses
 
 from .conftest import gt_centred
 
-FLOW_REFINER = SHIPPED_BUNDLE.with_name("box_flow_refiner.pt")
+FLOW_REFINER = SHIPPED_BUNDLE  # its refiner is the flow head (rgbtrack/assets/bundles/box_cpu.pt)
 
 
 def test_one_flow_refiner_iteration_beats_doing_nothing_on_held_out_frames(box_data, box_seq, box_object, estimator):

@@ -118,8 +118,8 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
     paper = pipeline.build_tracker(cfg, est, inp.K, inp.first_mask.shape)
     assert paper.registrar.settings.method == "binary_search"
     s = paper.settings
-    assert (s.start, s.refiner, s.noise, s.area_depth, s.coast_z_damping, s.rotation_check_every, s.recovery) == (
-        "last", "always", "fixed", False, 1.0, 0, True)
+    assert (s.start, s.refiner, s.area_depth, s.coast_z_damping, s.rotation_check_every, s.recovery) == (
+        "last", "always", False, 1.0, 0, True)
     assert paper.kf.r_depth_rel is None  # isotropic measurement noise
     default = pipeline.build_tracker(_cfg(seq, tmp_path / "d"), est, inp.K, inp.first_mask.shape)
     assert default.registrar.settings.method == "templates" and default.settings.start == "prediction"

@@ -252,17 +252,19 @@ def test_the_refiner_runs_only_when_the_contour_step_falls_behind(estimator, box
     assert tr.track(box_seq.rgb(8)).refiner
 
 
-def test_the_contour_hessian_makes_depth_the_noisiest_direction(estimator, box_seq, box_object, first_registration):
-    """noise=contour: the filter's measurement covariance from the contour step's Hessian is symmetric positive
-    definite, and a silhouette's edges pin the object across the viewing ray better than along it."""
-    tr = _tracker(estimator, box_seq, first_registration, "contour.use=true", "track.noise=contour")
+def test_the_contour_energy_tells_a_wrong_pose_from_a_right_one(estimator, box_data, box_seq, box_object,
+                                                                first_registration):
+    """The loss test on the contour energy: with the sequence's colours, the true pose's silhouette edge sits
+    where the colours change (energy under thresholds.max_energy), a pose half a diameter off does not."""
+    tr = _tracker(estimator, box_seq, first_registration, "contour.use=true")
     tr.register(box_seq.rgb(0), box_seq.mask(0))
-    g = tr.geometric_steps(Observation(box_seq.rgb(1), box_seq.K), tr.T, box_seq.mask(0))
-    cov = tr._noise(g)
-    assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.linalg.eigvalsh(cov).min() > 0
-    ray = tr.T[:3, 3] / np.linalg.norm(tr.T[:3, 3])
-    across = np.linalg.svd(np.eye(3) - np.outer(ray, ray))[0][:, :2]
-    assert ray @ cov[:3, :3] @ ray > 2 * max(np.diag(across.T @ cov[:3, :3] @ across))
-    res = tr.track(box_seq.rgb(1))
-    assert res.state == TrackState.TRACKING and _adds_user(res.T_cam_obj, box_seq, box_object, 1) < 0.1 * \
-        box_object.diameter
+    i = 2
+    G = gt_centred(box_seq, box_object, i)
+    wrong = G.copy()
+    wrong[0, 3] += 0.5 * box_object.diameter
+    e = {name: tr.contour.energy(box_seq.rgb(i), box_seq.K, tr.contour_model, T, 1.0, tr._histograms)
+         for name, T in (("right", G), ("wrong", wrong))}
+    assert e["right"] < tr.th.max_energy < e["wrong"], e
+    ms = mask_stats(_gt_mask(box_data, i))  # ground truth stands in for the 2D tracker's mask here
+    check, _ = tr._check(Observation(box_seq.rgb(i), box_seq.K), wrong, ms, e["wrong"])
+    assert "contour_energy" in check.reasons and not check.ok

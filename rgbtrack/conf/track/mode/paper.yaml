@@ -8,7 +8,6 @@ register:
 track:
   start: last
   refiner: always
-  noise: fixed
   area_depth: false
   coast_z_damping: 1.0
   rotation_check_every: 0
