@@ -101,6 +101,10 @@ def test_a_non_editable_install_finds_its_configs(tmp_path):
     probe = subprocess.run([sys.executable, "-c", "import rgbtrack; print(rgbtrack.__file__)"], cwd=work,
                            capture_output=True, text=True, env=env)
     assert Path(probe.stdout.strip()).is_relative_to(site)
+    mode = subprocess.run([sys.executable, "-W", "error", "-c", "from rgbtrack.config import compose; "
+                           "print(compose('track', ['mode=paper']).track.start)"], cwd=work, capture_output=True,
+                          text=True, env=env)
+    assert mode.stdout.strip() == "last", mode.stderr[-2000:]  # the mode files (their own search path) ship too
 
 
 @pytest.mark.slow
