@@ -242,11 +242,12 @@ def run(cfg: DictConfig) -> dict:
         rgb = inp.rgb(0)
         for k, o in enumerate(inp.objects):
             if o.first_mask is None:
-                o.first_mask = tracker.detect(rgb, k)
+                o.first_mask = tracker.detect(rgb, k, f"{inp.name} frame {inp.stems[0]}")
                 log.info("%s frame %s: mask=auto found %s (%d px)", inp.name, inp.stems[0], o.name,
                          int(o.first_mask.sum()))
     est, scale = recover_scale(cfg, inp, est)
     tracker = Tracker(cfg, est, inp.K, single=not several)
+    tracker.prepare(inp.objects[0].first_mask.shape)  # its errors before any output is written
     log.info("%s: %d object(s), networks in %s", inp.name, len(inp.objects), est.refiner.precision)
     root = TrackOutput.create(Path(cfg.out), overwrite=value(cfg, "overwrite", bool), poses=not several)
     if scale is not None:

@@ -109,9 +109,10 @@ class Tracker:
         out = [TrackResult.of(r) for r in results]
         return out[0] if self.single else out
 
-    def detect(self, rgb: np.ndarray, obj: int) -> np.ndarray:
+    def detect(self, rgb: np.ndarray, obj: int, where: str | None = None) -> np.ndarray:
         """Object ``obj``'s mask (H, W) bool in an RGB frame, from the bundle's detector (the segmenter with no
-        prior); one-line errors for a bundle without a segmenter and when nothing confident is found."""
+        prior); one-line errors (naming ``where``, default the frame's index) for a bundle without a segmenter
+        and when nothing confident is found."""
         from rgbtrack.config import plain, value
         from rgbtrack.infer.mask_tracker import make_mask_tracker
 
@@ -125,15 +126,13 @@ class Tracker:
         mask, conf = det.detect(rgb)
         th = value(self.cfg.thresholds, "min_confidence", float)
         if not mask.any() or conf < th:
-            raise RgbtrackError(f"frame {self.frame}: the detector found no confident {o.name} (confidence "
-                                f"{conf:.2f} < {th}); give the first frame's mask")
+            raise RgbtrackError(f"{where or f'frame {self.frame}'}: mask=auto found no confident {o.name} "
+                                f"(confidence {conf:.2f} < {th}); give the first frame's mask with mask=FILE")
         return mask
 
     def start(self, frame: np.ndarray, mask: np.ndarray | Sequence[np.ndarray | None] | None = None):
         """Register on ``frame`` from the objects' masks ((H, W) bool or 0/255, one per object; None: the
         bundle's detector finds it) -> ``TrackResult`` (or one per object). Starts a new track."""
-        from rgbtrack.infer.pipeline import build_multi
-
         rgb = self._frame(frame)
         n = len(self.est.objects)
         masks = [mask] if self.single or mask is None else list(mask)
@@ -141,8 +140,18 @@ class Tracker:
         if len(masks) != n:
             raise RgbtrackError(f"start: {n} objects but {len(masks)} masks")
         masks = [self.detect(rgb, k) if m is None else self._mask(m, rgb.shape[:2]) for k, m in enumerate(masks)]
-        self.multi = build_multi(self.cfg, self.est, self.K, rgb.shape[:2])
+        self.prepare(rgb.shape[:2])
+        for tr in self.multi.trackers:
+            tr.reset()
         return self._out(self.multi.start(rgb, masks))
+
+    def prepare(self, image_size: tuple[int, int]) -> None:
+        """Build the per-object trackers for frames of ``image_size`` (H, W) now, so that a bad setting (a 2D
+        tracker's missing checkpoint ...) fails before any output is written; ``start`` does it otherwise."""
+        from rgbtrack.infer.pipeline import build_multi
+
+        if self.multi is None or self.multi.trackers[0].hw != tuple(image_size):
+            self.multi = build_multi(self.cfg, self.est, self.K, tuple(image_size))
 
     def _mask(self, m: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
         m = np.asarray(m)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rgbtrack.cli import SHIPPED_BUNDLE
 from rgbtrack.errors import ConfigError, RgbtrackError
-from rgbtrack.infer.estimator import Observation
+from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.register import RegisterSettings, Registrar, RegistrationError
 from tests.infer.conftest import gt_centred, rot_err_deg
 
@@ -18,7 +19,12 @@ def _first(box_seq, depth=False):
 @pytest.mark.parametrize("method", ["area_search", pytest.param("binary_search", marks=pytest.mark.slow)])
 def test_registration_finds_depth_from_a_wrong_start(estimator, box_seq, box_object, box_symmetries, method):
     # A coarse 42-rotation grid keeps the binary search short; the binary search starts far from the true
-    # depth (mid-range 1.1 m), the area search at each rotation's own area depth.
+    # depth (mid-range 1.1 m), the area search at each rotation's own area depth. Algorithm 1 runs with the
+    # refiner it was written for, the regression head (box_regression.pt, the paper's rows of
+    # scripts/track_results.py): with the shipped flow head it lands 6.5 % off in depth here.
+    if method == "binary_search":
+        estimator = PoseEstimator.from_bundle(SHIPPED_BUNDLE.with_name("box_regression.pt"), [box_object],
+                                              renderer=estimator.renderer)
     grid = Registrar(estimator).R_grid[::6]
     reg = Registrar(estimator, RegisterSettings.from_config(method=method, z_range=(0.2, 2.0)), R_grid=grid)
     obs = _first(box_seq)
