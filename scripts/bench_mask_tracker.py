@@ -46,8 +46,8 @@ from rgbtrack.errors import main_guard
 from rgbtrack.eval.heldout import make_sequence_sets
 from rgbtrack.geometry.masks import mask_iou
 from rgbtrack.geometry.pose_error import adds
+from rgbtrack.infer.build import build_estimator
 from rgbtrack.infer.mask_tracker import ColorMaskTracker, make_mask_tracker
-from rgbtrack.infer.pipeline import build_estimator
 from rgbtrack.infer.pipeline import run_sequence as track_sequence
 from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input

@@ -31,7 +31,7 @@ from rgbtrack.data.layouts import GEN_PATHS
 from rgbtrack.errors import main_guard
 from rgbtrack.eval.heldout import make_sequence_sets
 from rgbtrack.geometry.pose_error import adds
-from rgbtrack.infer.pipeline import build_estimator, build_tracker
+from rgbtrack.infer.build import build_estimator, build_tracker
 from rgbtrack.infer.sources import open_input
 from rgbtrack.train.perturb import symmetric_rotation_error
 

@@ -21,7 +21,7 @@ import torch
 
 from rgbtrack.cli import SHIPPED_BUNDLE, compose, split_keys
 from rgbtrack.data.layouts import GEN_PATHS
-from rgbtrack.infer.pipeline import build_estimator
+from rgbtrack.infer.build import build_estimator
 from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 

@@ -33,9 +33,9 @@ from rgbtrack.errors import main_guard
 from rgbtrack.eval.heldout import make_sequence_sets
 from rgbtrack.geometry.flow import subsample
 from rgbtrack.geometry.pose_error import adds
+from rgbtrack.infer.build import build_estimator, registrar
 from rgbtrack.infer.contour import ColorHistograms, ContourRefiner
 from rgbtrack.infer.estimator import Observation
-from rgbtrack.infer.pipeline import build_estimator, registrar
 from rgbtrack.infer.sources import open_input
 from rgbtrack.models.bundle import load_bundle
 from rgbtrack.models.predictors import PoseRefiner, PoseScorer

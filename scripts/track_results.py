@@ -31,7 +31,8 @@ from rgbtrack.errors import RgbtrackError, main_guard
 from rgbtrack.eval.heldout import EVAL_SETS, make_sequence_sets, three_column_table
 from rgbtrack.eval.sequences import find_gt, sequence_errors, sequence_summary
 from rgbtrack.geometry.masks import mask_iou
-from rgbtrack.infer.pipeline import build_estimator, run_sequence
+from rgbtrack.infer.build import build_estimator
+from rgbtrack.infer.pipeline import run_sequence
 from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 

@@ -2,7 +2,7 @@
 
 ``python -m rgbtrack.track`` is a thin loop (``run``) over the public ``rgbtrack.Tracker``
 (``rgbtrack.infer.session``); scripts build estimators and trackers from a composed track config with
-``build_estimator`` / ``Tracker(cfg, est, K)`` and call ``run_sequence`` themselves. The mode
+``rgbtrack.infer.build.build_estimator`` / ``Tracker(cfg, est, K)`` and call ``run_sequence`` themselves. The mode
 (``mode=rgbtrack|paper|no_recovery``) is a config group, conf/track/mode/*.yaml: its settings are already in
 the config.
 """
@@ -11,84 +11,29 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-import numpy as np
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from rgbtrack.config import plain, value
+from rgbtrack.config import value
 from rgbtrack.data.io import write_image_atomic
 from rgbtrack.data.layouts import BopResult, ScaleRecord, TrackOutput
-from rgbtrack.data.objects import load_object
 from rgbtrack.errors import ConfigError, RgbtrackError
-from rgbtrack.infer.contour import ContourRefiner, ContourSettings
-from rgbtrack.infer.depth_cue import AreaDepthCue
+from rgbtrack.infer.build import build_estimator, registrar
 from rgbtrack.infer.estimator import Observation, PoseEstimator
-from rgbtrack.infer.features import FeatureRefiner, FeatureSettings
-from rgbtrack.infer.kalman import PoseKalman
-from rgbtrack.infer.mask_tracker import make_mask_tracker
 from rgbtrack.infer.overlay import draw_pose
-from rgbtrack.infer.recovery import Recovery
-from rgbtrack.infer.register import RegisterSettings, Registrar
 from rgbtrack.infer.scale import scale_binary_search, scale_from_depth, scale_from_distance, scale_from_size
-from rgbtrack.infer.sources import TrackInput, TrackObject, open_input
-from rgbtrack.infer.state import LossThresholds, TrackState
-from rgbtrack.infer.tracker import FrameResult, MultiTracker, ObjectTracker, TrackSettings
-from rgbtrack.render import renderer_from_config
+from rgbtrack.infer.session import Tracker
+from rgbtrack.infer.sources import TrackInput, open_input
+from rgbtrack.infer.state import TrackState
+from rgbtrack.infer.tracker import FrameResult, ObjectTracker
 
 log = logging.getLogger("rgbtrack.track")
 
 SCALE_MODES = ("none", "depth", "distance", "size")
-
-
-def build_estimator(cfg: DictConfig, objects: Sequence[TrackObject], scale: float = 1.0,
-                    renderer=None) -> PoseEstimator:
-    """The bundle's networks and a renderer for the objects' meshes (scaled by ``scale``), object i of the
-    estimator being ``objects[i]``; ``renderer``: one to reuse (its meshes are replaced), else the one
-    cfg.renderer chooses."""
-    objs = [load_object(o.mesh_path, units=o.units, scale=scale) for o in objects]
-    return PoseEstimator.from_bundle(cfg.bundle, objs, renderer=renderer or renderer_from_config(cfg.renderer),
-                                     device=str(cfg.device), untrained=value(cfg, "untrained", bool),
-                                     precision=str(cfg.precision), batch_size=value(cfg, "batch_size", int))
-
-
-def registrar(cfg: DictConfig, estimator: PoseEstimator) -> Registrar:
-    """The register node's search."""
-    return Registrar(estimator, RegisterSettings.from_config(cfg.register))
-
-
-def build_tracker(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, image_size: tuple[int, int],
-                  obj: int = 0) -> ObjectTracker:
-    """A tracker for object ``obj`` of ``estimator`` set up by a composed track config (its mode included),
-    for frames of ``image_size`` (H, W) under intrinsics K (3, 3)."""
-    settings = TrackSettings.from_config(cfg.track)
-    o = estimator.objects[obj]
-    mask_tracker = None
-    if settings.recovery:
-        mask_tracker = make_mask_tracker(device=str(cfg.device), segmenter=estimator.segmenter, object_name=o.name,
-                                         diameter=o.diameter, bundle=str(cfg.bundle), **plain(cfg.mask_tracker))
-    contour, contour_model = None, None
-    c = ContourSettings.from_config(cfg.contour)
-    if c.use:
-        contour, contour_model = ContourRefiner(c), estimator.contour_model(obj, c.views, c.points)
-    f = FeatureSettings.from_config(cfg.features)
-    reg = registrar(cfg, estimator)
-    return ObjectTracker(
-        estimator, obj, K, image_size, registrar=reg,
-        recovery=Recovery(reg, settings.recovery_hypotheses, settings.recovery_iterations,
-                          settings.rotation_check_margin),
-        mask_tracker=mask_tracker, kalman=PoseKalman.from_config(cfg.kalman),
-        thresholds=LossThresholds.from_config(cfg.thresholds), settings=settings, contour=contour,
-        contour_model=contour_model, features=FeatureRefiner(estimator.renderer, f) if f.use else None,
-        depth_cue=AreaDepthCue(image_size, settings.area_jump))
-
-
-def build_multi(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, image_size: tuple[int, int]) -> MultiTracker:
-    """One tracker per object of ``estimator`` (``build_tracker``), run together."""
-    return MultiTracker([build_tracker(cfg, estimator, K, image_size, k) for k in range(len(estimator.objects))])
 
 
 def _log_row(i: int, stem: str, res: FrameResult, dt: float) -> dict:
@@ -229,8 +174,6 @@ def run(cfg: DictConfig) -> dict:
     """Track ``cfg.seq`` with ``cfg.bundle`` into ``cfg.out`` (refused when it holds files, unless
     ``cfg.overwrite``); -> the summary. Several objects are tracked together, each into ``OUT/<name>/`` (its
     own ob_in_cam/, log and summary; overlays in OUT); -> {name: summary}."""
-    from rgbtrack.infer.session import Tracker
-
     inp = open_input(cfg.seq, units=str(cfg.units), obj_id=value(cfg, "obj_id", int), mesh=cfg.mesh, mask=cfg.mask,
                      cam_K=cfg.cam_K)
     several = len(inp.objects) > 1

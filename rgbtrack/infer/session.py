@@ -26,6 +26,7 @@ from omegaconf import DictConfig
 
 from rgbtrack.data.io import as_rgb8
 from rgbtrack.errors import RgbtrackError
+from rgbtrack.infer.build import build_estimator, build_multi
 from rgbtrack.infer.estimator import PoseEstimator
 from rgbtrack.infer.tracker import FrameResult, MultiTracker
 
@@ -85,7 +86,6 @@ class Tracker:
         units: the mesh files' units (m, cm, mm, auto); mode: rgbtrack | paper | no_recovery; overrides:
         track config keys as on the command line (e.g. ``["contour.use=false"]``)."""
         from rgbtrack.config import compose
-        from rgbtrack.infer.pipeline import build_estimator
         from rgbtrack.infer.sources import TrackObject
 
         single = isinstance(mesh, (str, Path))
@@ -148,8 +148,6 @@ class Tracker:
     def prepare(self, image_size: tuple[int, int]) -> None:
         """Build the per-object trackers for frames of ``image_size`` (H, W) now, so that a bad setting (a 2D
         tracker's missing checkpoint ...) fails before any output is written; ``start`` does it otherwise."""
-        from rgbtrack.infer.pipeline import build_multi
-
         if self.multi is None or self.multi.trackers[0].hw != tuple(image_size):
             self.multi = build_multi(self.cfg, self.est, self.K, tuple(image_size))
 

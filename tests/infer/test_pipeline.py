@@ -12,7 +12,7 @@ import pytest
 from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.data.layouts import LayoutError, TrackOutput, read_bop_results
 from rgbtrack.eval.sequences import evaluate
-from rgbtrack.infer import pipeline
+from rgbtrack.infer import build, pipeline
 from rgbtrack.infer.session import Tracker
 from rgbtrack.infer.sources import open_input
 from tests.conftest import FAST_REGISTER
@@ -70,7 +70,7 @@ def test_unreadable_frame_is_a_frame_without_observation(seq, tmp_path, caplog):
 def test_an_interrupted_run_leaves_a_readable_log(seq, tmp_path):
     cfg = _cfg(seq, tmp_path / "out")
     inp = open_input(seq, units="m")
-    tracker = Tracker(cfg, pipeline.build_estimator(cfg, inp.objects), inp.K)
+    tracker = Tracker(cfg, build.build_estimator(cfg, inp.objects), inp.K)
     out = TrackOutput.create(tmp_path / "out")
 
     def stop(i, res, tr):
@@ -114,14 +114,14 @@ def test_paper_mode_is_rgbtrack_as_written(seq, tmp_path):
     # one refine iteration a round and a 3 cm tolerance: Algorithm 1 as it is, in fewer, cheaper rounds
     cfg = _cfg(seq, tmp_path / "out", "mode=paper", "register.iterations=1", "register.tol=0.03")
     inp = open_input(seq, units="m")
-    est = pipeline.build_estimator(cfg, inp.objects)
-    paper = pipeline.build_tracker(cfg, est, inp.K, inp.first_mask.shape)
+    est = build.build_estimator(cfg, inp.objects)
+    paper = build.build_tracker(cfg, est, inp.K, inp.first_mask.shape)
     assert paper.registrar.settings.method == "binary_search"
     s = paper.settings
     assert (s.start, s.refiner, s.area_depth, s.coast_z_damping, s.rotation_check_every, s.recovery) == (
         "last", "always", False, 1.0, 0, True)
     assert paper.kf.r_depth_rel is None  # isotropic measurement noise
-    default = pipeline.build_tracker(_cfg(seq, tmp_path / "d"), est, inp.K, inp.first_mask.shape)
+    default = build.build_tracker(_cfg(seq, tmp_path / "d"), est, inp.K, inp.first_mask.shape)
     assert default.registrar.settings.method == "templates" and default.settings.start == "prediction"
     assert default.settings.coast_z_damping < 1.0
     assert default.settings.area_depth and default.kf.r_depth_rel > 0

@@ -12,9 +12,9 @@ from rgbtrack.cli import SHIPPED_BUNDLE, compose
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.errors import ConfigError, RgbtrackError
 from rgbtrack.geometry.pose_error import adds
+from rgbtrack.infer.build import build_tracker
 from rgbtrack.infer.depth_cue import AreaDepthCue
 from rgbtrack.infer.estimator import MaskStats, Observation, PoseEstimator, mask_stats
-from rgbtrack.infer.pipeline import build_tracker
 from rgbtrack.infer.register import Registrar, Registration
 from rgbtrack.infer.state import TrackState
 from rgbtrack.infer.tracker import MultiTracker, ObjectTracker, TrackSettings
