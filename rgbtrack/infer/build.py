@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 
 from rgbtrack.config import plain, value
 from rgbtrack.data.objects import load_object
+from rgbtrack.errors import RgbtrackError
 from rgbtrack.infer.contour import ContourRefiner, ContourSettings
 from rgbtrack.infer.depth_cue import AreaDepthCue
 from rgbtrack.infer.estimator import PoseEstimator
@@ -70,3 +71,22 @@ def build_tracker(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, imag
 def build_multi(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, image_size: tuple[int, int]) -> MultiTracker:
     """One tracker per object of ``estimator`` (``build_tracker``), run together."""
     return MultiTracker([build_tracker(cfg, estimator, K, image_size, k) for k in range(len(estimator.objects))])
+
+
+def detect_mask(cfg: DictConfig, estimator: PoseEstimator, rgb: np.ndarray, obj: int, where: str) -> np.ndarray:
+    """Object ``obj``'s mask (H, W) bool in an RGB frame, from the bundle's detector (the segmenter with no
+    prior): ``mask=auto``. One-line errors, naming ``where``, for a bundle without a segmenter and when
+    nothing confident is found."""
+    o = estimator.objects[obj]
+    if estimator.segmenter is None:
+        raise RgbtrackError(f"mask=auto: {cfg.bundle} holds no segmenter to find the object (train one with "
+                            "python -m rgbtrack.train model=segmenter, export it with segmenter=RUNDIR, or give the "
+                            "first frame's mask)")
+    det = make_mask_tracker("learned", segmenter=estimator.segmenter, object_name=o.name, diameter=o.diameter,
+                            bundle=str(cfg.bundle), learned=plain(cfg.mask_tracker.learned))
+    mask, conf = det.detect(rgb)
+    th = value(cfg.thresholds, "min_confidence", float)
+    if not mask.any() or conf < th:
+        raise RgbtrackError(f"{where}: mask=auto found no confident {o.name} (confidence {conf:.2f} < {th}); give "
+                            "the first frame's mask with mask=FILE")
+    return mask

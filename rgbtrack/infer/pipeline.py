@@ -22,7 +22,7 @@ from rgbtrack.config import value
 from rgbtrack.data.io import write_image_atomic
 from rgbtrack.data.layouts import BopResult, ScaleRecord, TrackOutput
 from rgbtrack.errors import ConfigError, RgbtrackError
-from rgbtrack.infer.build import build_estimator, registrar
+from rgbtrack.infer.build import build_estimator, detect_mask, registrar
 from rgbtrack.infer.estimator import Observation, PoseEstimator
 from rgbtrack.infer.overlay import draw_pose
 from rgbtrack.infer.scale import scale_binary_search, scale_from_depth, scale_from_distance, scale_from_size
@@ -180,12 +180,11 @@ def run(cfg: DictConfig) -> dict:
     if several and str(cfg.scale.mode) != "none":
         raise ConfigError(f"scale.mode: recovers one object's scale; {inp.name} has {len(inp.objects)} objects")
     est = build_estimator(cfg, inp.objects)
-    tracker = Tracker(cfg, est, inp.K, single=not several)
     if any(o.first_mask is None for o in inp.objects):  # mask=auto: the bundle's detector
         rgb = inp.rgb(0)
         for k, o in enumerate(inp.objects):
             if o.first_mask is None:
-                o.first_mask = tracker.detect(rgb, k, f"{inp.name} frame {inp.stems[0]}")
+                o.first_mask = detect_mask(cfg, est, rgb, k, f"{inp.name} frame {inp.stems[0]}")
                 log.info("%s frame %s: mask=auto found %s (%d px)", inp.name, inp.stems[0], o.name,
                          int(o.first_mask.sum()))
     est, scale = recover_scale(cfg, inp, est)

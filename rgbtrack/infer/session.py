@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 
 from rgbtrack.data.io import as_rgb8
 from rgbtrack.errors import RgbtrackError
-from rgbtrack.infer.build import build_estimator, build_multi
+from rgbtrack.infer.build import build_estimator, build_multi, detect_mask
 from rgbtrack.infer.estimator import PoseEstimator
 from rgbtrack.infer.tracker import FrameResult, MultiTracker
 
@@ -110,25 +110,8 @@ class Tracker:
         return out[0] if self.single else out
 
     def detect(self, rgb: np.ndarray, obj: int, where: str | None = None) -> np.ndarray:
-        """Object ``obj``'s mask (H, W) bool in an RGB frame, from the bundle's detector (the segmenter with no
-        prior); one-line errors (naming ``where``, default the frame's index) for a bundle without a segmenter
-        and when nothing confident is found."""
-        from rgbtrack.config import plain, value
-        from rgbtrack.infer.mask_tracker import make_mask_tracker
-
-        o = self.est.objects[obj]
-        if self.est.segmenter is None:
-            raise RgbtrackError(f"mask=auto: {self.cfg.bundle} holds no segmenter to find the object (train one "
-                                "with python -m rgbtrack.train model=segmenter, export it with segmenter=RUNDIR, or "
-                                "give the first frame's mask)")
-        det = make_mask_tracker("learned", segmenter=self.est.segmenter, object_name=o.name, diameter=o.diameter,
-                                bundle=str(self.cfg.bundle), learned=plain(self.cfg.mask_tracker.learned))
-        mask, conf = det.detect(rgb)
-        th = value(self.cfg.thresholds, "min_confidence", float)
-        if not mask.any() or conf < th:
-            raise RgbtrackError(f"{where or f'frame {self.frame}'}: mask=auto found no confident {o.name} "
-                                f"(confidence {conf:.2f} < {th}); give the first frame's mask with mask=FILE")
-        return mask
+        """Object ``obj``'s mask (H, W) bool in an RGB frame from the bundle's detector (``detect_mask``)."""
+        return detect_mask(self.cfg, self.est, rgb, obj, where or f"frame {self.frame}")
 
     def start(self, frame: np.ndarray, mask: np.ndarray | Sequence[np.ndarray | None] | None = None):
         """Register on ``frame`` from the objects' masks ((H, W) bool or 0/255, one per object; None: the
