@@ -115,9 +115,12 @@ mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
   learned:          # the learned tracker (LearnedMaskTracker)
     min_area: 40        # px; a smaller mask is no mask
     min_confidence: 0.5 # mean probability under which its mask is not the next frame's prior
-    keep_fraction: 0.2  # components at least this share of the largest are kept (an object cut by an occluder)
+    keep_fraction: 0.2  # components near the most confident one, at least this share of its area, are kept
+                        # (an object cut by an occluder)
     redetect_every: 5   # also detect in the whole frame every N frames, and whenever the tracked mask is ...
-    sure: 0.8           # ... less confident than this; a more confident detection elsewhere replaces it
+    sure: 0.8           # ... less confident than this; a more confident detection elsewhere replaces it. A detection
+                        # with no prior must be this confident to be the object come back; what a detection finds
+                        # beside a mask this confident is remembered as a distractor (LearnedMaskTracker)
   checkpoint: null  # sam2: the weights file (e.g. sam2.1_hiera_small.pt)
   model_cfg: null   # sam2: its config in the sam2 package (e.g. configs/sam2.1/sam2.1_hiera_s.yaml)
   overrides: []     # sam2: Hydra overrides of that config, faster on a CPU: "mask_tracker.overrides=['++model.image_size=512']"

@@ -19,6 +19,7 @@ Kinds (``make_mask_tracker``):
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 import functools
@@ -45,6 +46,7 @@ _COLOR_SPACES = {
     "ycrcb": (cv2.COLOR_RGB2YCrCb, (256, 256, 256)),
 }
 _FAR_STRIDE = 4  # pixel stride of the whole-frame background update
+_DISTRACTOR_VIEWS = 4  # the learned tracker's whole-frame detections it remembers distractors from
 # The normalisation SAM2 was trained with.
 _IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 _IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -93,6 +95,18 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
     out = np.zeros_like(mask)
     cv2.drawContours(out, contours, -1, 1, thickness=cv2.FILLED)
     return out
+
+
+def _mostly_inside(labels: np.ndarray, n: int, areas: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """(n - 1,) bool: whether each component 1..n-1 of ``labels`` (H, W) is mostly inside the ``region`` (H, W)
+    bool: more than half of it is, or more than half of the region's components it touches are, where those
+    hold at least a quarter of its area (a distractor's detection grows and shrinks from frame to frame)."""
+    m, region_labels, stats, _ = cv2.connectedComponentsWithStats(region.view(np.uint8), connectivity=8)
+    shared = np.zeros((n, m), np.int64)
+    np.add.at(shared, (labels[region], region_labels[region]), 1)
+    overlap = shared[1:].sum(1)
+    touched = (shared[1:, 1:] > 0) @ stats[1:, cv2.CC_STAT_AREA]
+    return (overlap > 0.5 * areas) | ((overlap > 0.5 * touched) & (touched >= 0.25 * areas))
 
 
 def _normalised(rgb: np.ndarray) -> np.ndarray:
@@ -479,17 +493,25 @@ class LearnedMaskTracker(MaskTracker):
 
     Each frame it segments the window around its own last mask with that mask as the prior (tracking,
     ``Segmenter.track``); when it has no mask (the object was not seen in the last frame) or tracking finds
-    nothing, it segments the whole frame without a prior (detection: the object anywhere in the image). It
-    never sees the pose tracker's pose: the ``prior`` of ``step`` is ignored. The mask is every connected
-    component of probability >= the segmenter's threshold holding at least ``keep_fraction`` of the largest
-    one's area (an object cut in two by an occluder); ``confidence`` is its mean probability, and a mask below
-    ``min_confidence`` or ``min_area`` is not kept as the next prior.
+    nothing, it segments the whole frame without a prior (detection: the object anywhere in the image), and
+    takes what it finds for the object come back only at confidence >= ``sure`` (a fragment of an occluder
+    in the object's colours is found at 0.55-0.75, the object itself at 0.85-0.97 on held-out sequences). It
+    never sees the pose tracker's pose: the ``prior`` of ``step`` is ignored. The mask is the most confident
+    connected component of probability >= the segmenter's threshold (its mean probability; not the largest),
+    with the components near it holding at least ``keep_fraction`` of its area (an object cut in two by an
+    occluder); ``confidence`` is its mean probability, and a mask below ``min_confidence`` or ``min_area`` is
+    not kept as the next prior.
 
     A tracked mask can lock onto something else while the object is hidden (an occluder, a distractor), and
     its own prior then keeps it there. So the whole frame is also segmented with no prior every
     ``redetect_every`` frames, and on every frame whose tracked mask is less confident than ``sure``; a
     detection that disagrees with the tracked mask (IoU < 0.5) and is more confident replaces it, as a
     re-found object (``detected``).
+
+    Distractors: what such a whole-frame segmentation finds apart from a mask tracked at confidence >= ``sure``
+    is something else that looks like the object. The last few of these views are remembered, and a
+    detection mostly inside them is not taken for the object (a second copy of the object, or a ball of its
+    colours, while the object itself is hidden); nor does a tracked mask grow onto them.
 
     Args:
         segmenter: the bundle's Segmenter; channel: the object's output channel (``Segmenter.channel``).
@@ -505,17 +527,36 @@ class LearnedMaskTracker(MaskTracker):
         self.keep_fraction = float(keep_fraction)
         self.redetect_every, self.sure = max(1, int(redetect_every)), float(sure)
 
-    def _mask(self, prob: np.ndarray) -> tuple[np.ndarray, float]:
-        """(H, W) probabilities -> (mask (H, W) bool, confidence)."""
+    def _mask(self, prob: np.ndarray, exclude: np.ndarray | None = None,
+              followed: bool = False) -> tuple[np.ndarray, float]:
+        """(H, W) probabilities -> (mask (H, W) bool, confidence): the most confident component (mean
+        probability) of at least ``min_area`` px, with the components of at least ``keep_fraction`` of its area
+        within one of its box sizes of its box (the object cut by an occluder). The most confident, not the
+        largest: a distractor of the object's colours is often larger. Components mostly inside ``exclude``
+        (H, W) bool are left out, except, when the mask is ``followed`` from its prior, the most confident;
+        its pixels inside ``exclude`` are then left out where enough of it remains (the object touching a
+        distractor merges with it into one component)."""
         on = (prob >= self.segmenter.threshold).view(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(on, connectivity=8)
-        if n <= 1:
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        ok = big = areas >= self.min_area
+        if exclude is not None and exclude.any() and big.any():
+            ok = big & ~_mostly_inside(labels, n, areas, exclude)
+        candidates = big if followed else ok
+        if not candidates.any():
             return np.zeros(prob.shape, bool), 0.0
-        areas = stats[:, cv2.CC_STAT_AREA].copy()
-        areas[0] = 0  # the background
-        mask = (areas >= self.keep_fraction * areas.max())[labels]
-        if mask.sum() < self.min_area:
-            return np.zeros(prob.shape, bool), 0.0
+        mean = np.bincount(labels.ravel(), prob.ravel(), n)[1:] / areas
+        best = int(np.argmax(np.where(candidates, mean, -1.0)))
+        x, y, w, h = stats[1:, :4].T
+        near = ((x <= x[best] + 2 * w[best]) & (x + w >= x[best] - w[best])
+                & (y <= y[best] + 2 * h[best]) & (y + h >= y[best] - h[best]))
+        keep = near & ok & (areas >= self.keep_fraction * areas[best])
+        keep[best] = True
+        mask = np.concatenate([[False], keep])[labels]
+        if followed and exclude is not None:
+            trimmed = mask & ~exclude
+            if trimmed.sum() >= max(self.min_area, self.keep_fraction * mask.sum()):
+                mask = trimmed
         return mask, float(prob[mask].mean())
 
     def detect(self, rgb: np.ndarray) -> tuple[np.ndarray, float]:
@@ -525,23 +566,43 @@ class LearnedMaskTracker(MaskTracker):
     def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
         self._last = mask
         self._frame = 0
+        self._views: collections.deque = collections.deque(maxlen=_DISTRACTOR_VIEWS)
+        self._distractors = None
         self.confidence, self.detected = 1.0, False
 
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
         self._frame += 1
         mask, conf, detected = np.zeros(rgb.shape[:2], bool), 0.0, False
         if self._last is not None:
-            mask, conf = self._mask(self.segmenter.track(rgb, self._last, self.channel))
+            mask, conf = self._mask(self.segmenter.track(rgb, self._last, self.channel), self._distractors,
+                                    followed=True)
             if mask.any() and (conf < self.sure or self._frame % self.redetect_every == 0):
-                found, found_conf = self.detect(rgb)
+                prob = self.segmenter.probabilities(rgb)[self.channel]
+                if conf >= self.sure:
+                    self._remember_distractors(prob, mask)
+                found, found_conf = self._mask(prob, self._distractors)
                 if found.any() and found_conf > conf and mask_iou(found, mask) < 0.5:
                     mask, conf, detected = found, found_conf, True
         if not mask.any():
-            mask, conf = self.detect(rgb)
+            mask, conf = self._mask(self.segmenter.probabilities(rgb)[self.channel], self._distractors)
+            if conf < self.sure:  # found with no prior: only a sure detection is the object come back
+                mask, conf = np.zeros_like(mask), 0.0
             detected = bool(mask.any())
         self.confidence, self.detected = conf, detected
         self._last = mask if mask.any() and conf >= self.min_confidence else None
         return mask
+
+    def _remember_distractors(self, prob: np.ndarray, mask: np.ndarray) -> None:
+        """What the segmenter finds in the whole frame (H, W) ``prob`` apart from the confidently tracked
+        ``mask`` (H, W) (components that do not touch it) is something else of the object's look: detections
+        mostly inside what the last ``_DISTRACTOR_VIEWS`` such views found are not taken for the object later
+        (the segmenter sees a distractor in some frames only; older views are dropped, as distractors move)."""
+        n, labels = cv2.connectedComponents((prob >= self.segmenter.threshold).view(np.uint8), connectivity=8)
+        near = cv2.dilate(mask.view(np.uint8), np.ones((15, 15), np.uint8)).view(bool)
+        touching = np.bincount(labels[near], minlength=n) > 0
+        touching[0] = True  # the background
+        self._views.append(~touching[labels])
+        self._distractors = np.logical_or.reduce(self._views)
 
 
 def _import(module: str, what: str, package: str, install: str):

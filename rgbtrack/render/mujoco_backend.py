@@ -170,6 +170,9 @@ class MujocoRenderer(Renderer):
     def _draw(self, state: SceneState, only: int | None, rgb: bool) -> tuple[np.ndarray | None, np.ndarray]:
         m, d = self._model, self._data
         self._gl.make_current()
+        # the process's one GL context is shared: another renderer's context may have bound (or freed) its own
+        # framebuffer since this one last drew
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         W, H = state.width, state.height
         if W > self.max_size[0] or H > self.max_size[1]:
             raise ValueError(f"image {W}x{H} is larger than the renderer's max_size {self.max_size}")

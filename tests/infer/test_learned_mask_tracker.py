@@ -27,13 +27,14 @@ def _tracker(est, box_object) -> LearnedMaskTracker:
     return t
 
 
-def _follow(tracker, box_seq, box_data) -> tuple[list[float], list[int | None]]:
+def _follow(tracker, box_seq, box_data, frame=None) -> tuple[list[float], list[int | None]]:
     """IoU on each frame where the box is visible; per reappearance (after 3 or more frames unseen), the frames
-    until it is found again (IoU >= 0.5; None: never)."""
-    tracker.init(box_seq.rgb(0), box_seq.mask(0))
+    until it is found again (IoU >= 0.5; None: never). frame(i): the image of frame i (default the sequence's)."""
+    frame = frame or box_seq.rgb
+    tracker.init(frame(0), box_seq.mask(0))
     ious, unseen, refind, since = [], 0, [], None
     for i in range(1, len(box_seq)):
-        mask, gt = tracker.step(box_seq.rgb(i)), _gt(box_data, i)
+        mask, gt = tracker.step(frame(i)), _gt(box_data, i)
         if gt.sum() < 40:
             unseen += 1
             continue
@@ -72,6 +73,36 @@ def test_the_detector_finds_the_box_without_a_first_mask_and_nothing_in_a_blank_
     assert mask_iou(mask, box_seq.mask(0)) > 0.75 and conf > 0.5
     mask, conf = tracker.detect(np.full((480, 640, 3), 128, np.uint8))
     assert mask.sum() < 40 or conf < 0.5, (mask.sum(), conf)
+
+
+def test_a_second_box_seen_while_the_box_is_followed_is_not_taken_for_it_behind_the_occlusion(
+        estimator, box_object, box_seq, box_data):
+    """A copy of the box pasted into the top-left corner of every frame, where the box never goes: the detector
+    alone takes the copy for the box while the box is hidden; the tracker, which saw the copy beside the box
+    it was following, reports nothing there, and finds the box again when it reappears."""
+    m0 = box_seq.mask(0)
+    (y0, x0), (y1, x1) = np.argwhere(m0).min(0), np.argwhere(m0).max(0) + 1
+    crop, shape = box_seq.rgb(0)[y0:y1, x0:x1], m0[y0:y1, x0:x1]
+    copy = np.zeros(m0.shape, bool)
+    copy[10:10 + shape.shape[0], 10:10 + shape.shape[1]] = shape
+    assert not any((_gt(box_data, i) & copy).any() for i in range(len(box_seq)))
+
+    def frame(i):
+        rgb = box_seq.rgb(i).copy()
+        rgb[copy] = crop[shape]
+        return rgb
+
+    tracker = _tracker(estimator, box_object)
+    hidden = [i for i in range(1, len(box_seq)) if _gt(box_data, i).sum() < 40]
+    assert len(hidden) >= 3
+    assert all((tracker.detect(frame(i))[0] & copy).sum() > 0.5 * copy.sum() for i in hidden)
+    tracker.init(frame(0), m0)
+    for i in range(1, len(box_seq)):
+        mask = tracker.step(frame(i))
+        if i in hidden:
+            assert not (mask & copy).any(), i
+    ious, refind = _follow(_tracker(estimator, box_object), box_seq, box_data, frame)
+    assert np.mean(ious) > 0.75 and len(refind) == 1 and refind[0] is not None and refind[0] <= 2, (ious, refind)
 
 
 def _bundle_without_segmenter(tmp_path):
