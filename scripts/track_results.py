@@ -5,12 +5,13 @@ the held-out protocol (rgbtrack.eval.heldout.EVAL_SETS): **same pool** (the bund
 the gap), **new pool** (another seed, same renderer), **other renderer** (another seed, rendered by pyrender
 with MSAA and shadows).
 
-    python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [modes=rgbtrack,...] [out=FILE.json]
+    python scripts/track_results.py [bundle=FILE] [data=DIR] [n=2] [start=0] [modes=rgbtrack,...] [out=FILE.json]
         [sets=same_pool,new_pool,other_renderer] [other_renderer=pyrender_hq] [scene=GROUP] [object_set=box]
         [track config overrides, e.g. track.recovery_iterations=1]
 
-data is the root of the sets' gen_data sequence folders (DATA/KEY_seedS_RENDERER, made with n sequences if
-missing, mode=sequence, the seeds from the bundle's training pool). Ground truth (annotated_poses/, and the BOP
+data is the root of the sets' gen_data sequence folders (DATA/KEY_seedS_RENDERER, made with start + n sequences
+if missing, mode=sequence, the seeds from the bundle's training pool); sequences start .. start + n - 1 are
+tracked (start=6 n=6: six scenes that the first six's tuning never saw). Ground truth (annotated_poses/, and the BOP
 copy's visibility and masks) is read here for evaluation only; the tracker sees frames, K, mesh, bundle and the
 first-frame mask. "recover" counts the frames from the object's return after its full occlusion until ADD-S is
 back under 0.1 x diameter (None: never).
@@ -75,9 +76,10 @@ def evaluate(gt, pred_dir: Path, masks: list, ds: BopDataset, scene_id: int, obj
     return out
 
 
-def track_set(data: Path, n: int, modes: list[str], bundle: str, overrides: list[str], est_cache: dict) -> dict:
-    """{mode: [per-sequence results]} of the first n sequences of one gen_data sequence folder."""
-    seq_dirs = sorted((data / GEN_PATHS["sequences"]).iterdir())[:n]
+def track_set(data: Path, seqs: slice, modes: list[str], bundle: str, overrides: list[str],
+              est_cache: dict) -> dict:
+    """{mode: [per-sequence results]} of the sequences ``seqs`` of one gen_data sequence folder."""
+    seq_dirs = sorted((data / GEN_PATHS["sequences"]).iterdir())[seqs]
     ds = BopDataset(data, GEN_SPLIT["sequence"])
     gts = find_gt(data)
     results = {}
@@ -125,17 +127,22 @@ def print_modes(results: dict) -> None:
 def main(argv):
     # The script's keys; the rest are track config overrides (e.g. track.recovery_iterations=1).
     args, overrides = split_keys(argv, {"bundle": str(SHIPPED_BUNDLE), "data": "data/box_sequences", "n": "2",
-                                        "modes": ",".join(DEFAULT_RUNS), "out": "", "sets": ",".join(EVAL_SETS),
-                                        "other_renderer": "", "scene": "", "object_set": "box"})
+                                        "start": "0", "modes": ",".join(DEFAULT_RUNS), "out": "",
+                                        "sets": ",".join(EVAL_SETS), "other_renderer": "", "scene": "",
+                                        "object_set": "box"})
     modes = args["modes"].split(",")
     bad = [m for m in modes if m not in RUNS]
     if bad:
         raise RgbtrackError(f"modes: unknown {bad} (use {', '.join(RUNS)})")
-    pool, made = make_sequence_sets(args["sets"], args["bundle"], Path(args["data"]), n=int(args["n"]),
+    start, n = int(args["start"]), int(args["n"])
+    if start < 0 or n < 1:
+        raise RgbtrackError(f"start must be >= 0 and n >= 1, got start={start} n={n}")
+    pool, made = make_sequence_sets(args["sets"], args["bundle"], Path(args["data"]), n=start + n,
                                     other_renderer=args["other_renderer"], scene=args["scene"],
                                     object_set=args["object_set"])
     est_cache = {}
-    results = {d.key: track_set(d.path, int(args["n"]), modes, args["bundle"], overrides, est_cache) for d in made}
+    seqs = slice(start, start + n)
+    results = {d.key: track_set(d.path, seqs, modes, args["bundle"], overrides, est_cache) for d in made}
     for d in made:
         print(f"\n{d.header}: {d.path}")
         print_modes(results[d.key])
