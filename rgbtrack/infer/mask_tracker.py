@@ -30,6 +30,7 @@ import tempfile
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -97,15 +98,29 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _mostly_inside(labels: np.ndarray, n: int, areas: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """(n - 1,) bool: whether each component 1..n-1 of ``labels`` (H, W) is mostly inside the ``region`` (H, W)
-    bool: more than half of it is, or more than half of the region's components it touches are, where those
-    hold at least a quarter of its area (a distractor's detection grows and shrinks from frame to frame)."""
-    m, region_labels, stats, _ = cv2.connectedComponentsWithStats(region.view(np.uint8), connectivity=8)
-    shared = np.zeros((n, m), np.int64)
-    np.add.at(shared, (labels[region], region_labels[region]), 1)
+class _Regions(NamedTuple):
+    """A bool image (H, W) and its connected components: ``labels`` (H, W) int, ``areas`` (m,) px (0: the
+    background)."""
+
+    mask: np.ndarray
+    labels: np.ndarray
+    areas: np.ndarray
+
+
+def _regions(mask: np.ndarray) -> _Regions:
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    return _Regions(mask, labels, stats[:, cv2.CC_STAT_AREA])
+
+
+def _mostly_inside(labels: np.ndarray, n: int, areas: np.ndarray, region: _Regions) -> np.ndarray:
+    """(n - 1,) bool: whether each component 1..n-1 of ``labels`` (H, W) is mostly inside ``region``: more than
+    half of it is, or more than half of the region's components it touches are, where those hold at least a
+    quarter of its area (a distractor's detection grows and shrinks from frame to frame)."""
+    inside = region.mask
+    shared = np.zeros((n, len(region.areas)), np.int64)
+    np.add.at(shared, (labels[inside], region.labels[inside]), 1)
     overlap = shared[1:].sum(1)
-    touched = (shared[1:, 1:] > 0) @ stats[1:, cv2.CC_STAT_AREA]
+    touched = (shared[1:, 1:] > 0) @ region.areas[1:]
     return (overlap > 0.5 * areas) | ((overlap > 0.5 * touched) & (touched >= 0.25 * areas))
 
 
@@ -527,20 +542,20 @@ class LearnedMaskTracker(MaskTracker):
         self.keep_fraction = float(keep_fraction)
         self.redetect_every, self.sure = max(1, int(redetect_every)), float(sure)
 
-    def _mask(self, prob: np.ndarray, exclude: np.ndarray | None = None,
+    def _mask(self, prob: np.ndarray, exclude: _Regions | None = None,
               followed: bool = False) -> tuple[np.ndarray, float]:
         """(H, W) probabilities -> (mask (H, W) bool, confidence): the most confident component (mean
         probability) of at least ``min_area`` px, with the components of at least ``keep_fraction`` of its area
         within one of its box sizes of its box (the object cut by an occluder). The most confident, not the
         largest: a distractor of the object's colours is often larger. Components mostly inside ``exclude``
-        (H, W) bool are left out, except, when the mask is ``followed`` from its prior, the most confident;
+        are left out, except, when the mask is ``followed`` from its prior, the most confident;
         its pixels inside ``exclude`` are then left out where enough of it remains (the object touching a
         distractor merges with it into one component)."""
         on = (prob >= self.segmenter.threshold).view(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(on, connectivity=8)
         areas = stats[1:, cv2.CC_STAT_AREA]
         ok = big = areas >= self.min_area
-        if exclude is not None and exclude.any() and big.any():
+        if exclude is not None and big.any():
             ok = big & ~_mostly_inside(labels, n, areas, exclude)
         candidates = big if followed else ok
         if not candidates.any():
@@ -554,7 +569,7 @@ class LearnedMaskTracker(MaskTracker):
         keep[best] = True
         mask = np.concatenate([[False], keep])[labels]
         if followed and exclude is not None:
-            trimmed = mask & ~exclude
+            trimmed = mask & ~exclude.mask
             if trimmed.sum() >= max(self.min_area, self.keep_fraction * mask.sum()):
                 mask = trimmed
         return mask, float(prob[mask].mean())
@@ -602,7 +617,8 @@ class LearnedMaskTracker(MaskTracker):
         touching = np.bincount(labels[near], minlength=n) > 0
         touching[0] = True  # the background
         self._views.append(~touching[labels])
-        self._distractors = np.logical_or.reduce(self._views)
+        seen = np.logical_or.reduce(self._views)
+        self._distractors = _regions(seen) if seen.any() else None  # labelled once, read every frame
 
 
 def _import(module: str, what: str, package: str, install: str):
