@@ -11,7 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from rgbtrack.cli import compose
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # pytest -n N (pyproject's default): each worker, and every CLI it starts, computes on one thread. Two
+    # OpenMP pools of all the cores spin against each other (a training step 10-40x slower; platform notes).
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+from rgbtrack.cli import compose  # noqa: E402
 from rgbtrack.data.layouts import USER_CACHE_ENV
 
 REPO = Path(__file__).resolve().parent.parent

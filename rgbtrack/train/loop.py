@@ -71,7 +71,8 @@ class LoopSettings(Configurable):
 @dataclass(frozen=True)
 class Hardware(Configurable):
     """cfg.trainer: device (cpu | cuda | auto, resolved by ``init_distributed``), precision (auto | bf16 | fp16 |
-    fp32), distributed (join the torchrun process group) and threads (torch threads; None: the cores per process).
+    fp32), distributed (join the torchrun process group) and threads (torch threads; None: the cores, or
+    OMP_NUM_THREADS where set, per process).
     Values: conf/trainer/cpu.yaml (``Hardware.from_config()``; trainer=gpu or ddp's node over it)."""
 
     CONF: ClassVar[tuple[str, str]] = ("trainer/cpu.yaml", "")
@@ -479,7 +480,9 @@ def init_distributed(hw: Hardware) -> Hardware:
     threads = hw.threads
     if threads is None and device == "cpu":
         world = int(os.environ.get("WORLD_SIZE", 1)) if hw.distributed else 1
-        threads = max(1, (os.cpu_count() or 1) // world)
+        # OMP_NUM_THREADS, where set, is this process's share of the cores (a parallel test run sets 1)
+        cores = int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
+        threads = max(1, cores // world)
     if threads:
         torch.set_num_threads(threads)
     precision = resolve_precision(hw.precision, device, key="trainer.precision")

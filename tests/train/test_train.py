@@ -26,7 +26,7 @@ from rgbtrack.models.precision import resolve_precision
 from rgbtrack.models.predictors import CropTarget, PoseRefiner
 from rgbtrack.render import make_renderer
 from rgbtrack.train.build import task_from_config
-from rgbtrack.train.loop import Hardware, Hook, LoopSettings, Trainer
+from rgbtrack.train.loop import Hardware, Hook, LoopSettings, Trainer, init_distributed
 from rgbtrack.train.samples import load_cache
 from rgbtrack.train.tasks import make_batch
 from tests.conftest import REPO, compose_config, run_cli
@@ -232,6 +232,19 @@ def test_run_killed_before_ckpt_every_resumes_from_its_wall_time_checkpoint(tiny
         assert second.fit()["step"] == 6
     assert "resumed at step 3" in caplog.text and "no checkpoint" not in caplog.text
     assert load_bundle(run_dir / "bundle.pt")["refiner"].provenance["steps"] == 6
+
+
+def test_threads_default_to_the_cores_or_omp_num_threads(monkeypatch):
+    """trainer.threads=null: all the cores, or OMP_NUM_THREADS where set (a parallel test run's 1 per worker)."""
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        assert init_distributed(Hardware.from_config()).threads == os.cpu_count()
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        assert init_distributed(Hardware.from_config()).threads == 1 and torch.get_num_threads() == 1
+        assert init_distributed(Hardware.from_config(threads=2)).threads == 2  # an explicit value wins
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("trainer", ["cpu", "gpu", "ddp"])

@@ -2,4 +2,4 @@
 device: cpu
 precision: auto      # auto: bf16 autocast on AVX-512 CPUs (about 1.8x faster), fp32 elsewhere (bf16 is emulated there, 9x slower); or bf16 / fp32
 distributed: false
-threads: null        # torch threads; null = all cores
+threads: null        # torch threads; null = all cores (OMP_NUM_THREADS where set)

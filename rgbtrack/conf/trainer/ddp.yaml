@@ -3,4 +3,4 @@
 device: auto         # cuda when available, else cpu
 precision: auto      # as trainer=cpu / trainer=gpu
 distributed: true
-threads: null        # per process; null = cores / processes
+threads: null        # per process; null = cores (or OMP_NUM_THREADS) / processes
