@@ -48,15 +48,15 @@ register:           # rgbtrack.infer.register.RegisterSettings
   iou_weight: 0.5       # the mask IoU's weight in the ranking (the scorer's is 1; both standardised)
 track:              # rgbtrack.infer.tracker.TrackSettings (the mode files change some)
   recovery: true        # the 2D tracker, loss tests and re-registration (false: frame-to-frame refinement alone)
-  iterations: 1         # the refiner's iterations when it runs
+  iterations: 2         # the refiner's iterations when it runs (1: the paper, 1.5x faster, tracked worse: docs/results.md)
   start: prediction     # refine from the filter's "prediction" or the "last" pose (the paper)
   refiner: always       # always (every tracked frame, the paper) | on_demand (only when the contour step alone
                         # falls behind: its energy rises or the pose disagrees with the mask; faster, tracked
                         # worse: docs/results.md#the-tracker-rebuilt-one-table)
   energy_rise: 0.2      # on_demand: the contour energy may rise this much (relative) over its running level ...
   energy_rate: 0.1      # ... a moving average over the tracked frames, at this rate
-  recovery_hypotheses: 20
-  recovery_iterations: 1
+  recovery_hypotheses: 40   # around the filter's prediction (the paper: 20)
+  recovery_iterations: 2    # the refiner's iterations on each (the paper: 1)
   score_frames: false   # also score each tracked pose (one more network pass per frame)
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
   max_coast_frames: 5
@@ -70,7 +70,7 @@ thresholds:         # rgbtrack.infer.state.LossThresholds
   min_mask_area: 40
   theta1_px: 50.0
   theta2: 0.5
-  max_energy: 0.55      # the contour energy above which a pose fails (tested where the contour step ran; null: not)
+  max_energy: 0.45      # the contour energy above which a pose fails (tested where the contour step ran; null: not)
   min_confidence: 0.5   # a 2D tracker's mask less confident than this is no mask (the learned tracker reports one)
 kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_trans: 0.005

@@ -157,7 +157,8 @@ def test_recovery_starts_around_the_prediction_at_the_masks_centre(estimator, bo
     mask = _gt_mask(box_data, i)  # ground truth stands in for the 2D tracker's mask here
     tr = _tracker(estimator, box_seq, first_registration)
     hyps = tr.recovery.hypotheses(0, T_pred, mask_stats(mask).centre, box_seq.K, z=0.4)
-    assert len(hyps) == 20 and np.allclose(hyps[0, :3, :3], T_pred[:3, :3]) and np.allclose(hyps[:, 2, 3], 0.4)
+    assert len(hyps) == tr.settings.recovery_hypotheses
+    assert np.allclose(hyps[0, :3, :3], T_pred[:3, :3]) and np.allclose(hyps[:, 2, 3], 0.4)
     T, _ = tr.recovery.recover(Observation(box_seq.rgb(i), box_seq.K, mask=mask), 0, T_pred)
     assert _adds_user(T, None, box_object, None, G=G) < 0.5 * _adds_user(T_pred, None, box_object, None, G=G)
 
