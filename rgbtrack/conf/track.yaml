@@ -56,7 +56,8 @@ track:              # rgbtrack.infer.tracker.TrackSettings (the mode files chang
   energy_rise: 0.2      # on_demand: the contour energy may rise this much (relative) over its running level ...
   energy_rate: 0.1      # ... a moving average over the tracked frames, at this rate
   recovery_hypotheses: 40   # around the filter's prediction (the paper: 20)
-  recovery_iterations: 2    # the refiner's iterations on each (the paper: 1)
+  recovery_iterations: 2    # the refiner's iterations on each (the paper: 1) ...
+  recovery_keep: 8          # ... all of them the first, the best-scored this many the others (null: all)
   score_frames: false   # also score each tracked pose (one more network pass per frame)
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
   max_coast_frames: 5

@@ -61,7 +61,7 @@ def build_tracker(cfg: DictConfig, estimator: PoseEstimator, K: np.ndarray, imag
     return ObjectTracker(
         estimator, obj, K, image_size, registrar=reg,
         recovery=Recovery(reg, settings.recovery_hypotheses, settings.recovery_iterations,
-                          settings.rotation_check_margin),
+                          settings.rotation_check_margin, settings.recovery_keep),
         mask_tracker=mask_tracker, kalman=PoseKalman.from_config(cfg.kalman),
         thresholds=LossThresholds.from_config(cfg.thresholds), settings=settings, contour=contour,
         contour_model=contour_model, features=FeatureRefiner(estimator.renderer, f) if f.use else None,

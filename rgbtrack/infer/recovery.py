@@ -32,14 +32,19 @@ class Recovery:
         registrar: the first frame's registrar (its grid, z_range and networks).
         hypotheses: poses per recovery (the paper: ~20); also the rotation check's.
         iterations: refine iterations per recovery.
+        keep: after the first iteration over all hypotheses, only the ``keep`` best-scored go on to the
+            others (as registration's rounds do); None: all of them.
         margin: the score an alternative rotation must beat the pose's by in the rotation check.
     """
 
-    def __init__(self, registrar: Registrar, hypotheses: int, iterations: int, margin: float):
-        if hypotheses < 2 or iterations < 1:
-            raise ValueError(f"recovery needs >= 2 hypotheses and >= 1 iteration, got {hypotheses}, {iterations}")
+    def __init__(self, registrar: Registrar, hypotheses: int, iterations: int, margin: float,
+                 keep: int | None = None):
+        if hypotheses < 2 or iterations < 1 or (keep is not None and keep < 1):
+            raise ValueError(f"recovery needs >= 2 hypotheses, >= 1 iteration and keep >= 1, got {hypotheses}, "
+                             f"{iterations}, {keep}")
         self.registrar = registrar
         self.n, self.iterations, self.margin = int(hypotheses), int(iterations), float(margin)
+        self.keep = None if keep is None else int(keep)
 
     def hypotheses(self, obj: int, T_pred: np.ndarray, centre: np.ndarray, K: np.ndarray, z: float | None = None,
                    around_prediction: bool = True) -> np.ndarray:
@@ -61,7 +66,12 @@ class Recovery:
         the prediction's); ``detected``: the mask was found afresh in the whole frame, so the rotations spread
         over the whole grid. -> (T_cam_obj (4, 4), score)."""
         hyps = self.hypotheses(obj, T_pred, mask_stats(obs.mask).centre, obs.K, z, around_prediction=not detected)
-        T, scores = self.registrar.refine_score(obs, obj, hyps, self.iterations)
+        if self.keep is None or self.iterations == 1:
+            T, scores = self.registrar.refine_score(obs, obj, hyps, self.iterations)
+        else:
+            T, scores = self.registrar.refine_score(obs, obj, hyps, 1)
+            best = np.argsort(-scores)[: self.keep]
+            T, scores = self.registrar.refine_score(obs, obj, T[best], self.iterations - 1)
         i = int(np.argmax(scores))
         return T[i], float(scores[i])
 

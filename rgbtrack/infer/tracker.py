@@ -59,6 +59,7 @@ class TrackSettings(Configurable):
     energy_rate: float
     recovery_hypotheses: int
     recovery_iterations: int
+    recovery_keep: int | None
     score_frames: bool
     theta1_ref: str
     max_coast_frames: int
