@@ -194,7 +194,7 @@ def test_sensitivity_probe_perturbs_only_frame_0_and_reports_where_runs_part(box
     seq = box_data / "sequences" / "000000"
     out = tmp_path / "sens"
     proc = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}", f"bundle={SHIPPED_BUNDLE}",
-                           "n=1", f"out={out}", *FAST_REGISTER, "mode=no_recovery"],  # two runs: the cheap mode
+                           "n=1", f"out={out}", *FAST_REGISTER, "track.recovery=false"],  # two runs, cheaply
                           capture_output=True, text=True, timeout=600,
                           cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
