@@ -69,9 +69,7 @@ class Recovery:
         if self.keep is None or self.iterations == 1:
             T, scores = self.registrar.refine_score(obs, obj, hyps, self.iterations)
         else:
-            T, scores = self.registrar.refine_score(obs, obj, hyps, 1)
-            best = np.argsort(-scores)[: self.keep]
-            T, scores = self.registrar.refine_score(obs, obj, T[best], self.iterations - 1)
+            T, scores = self.registrar.refine_rounds(obs, obj, hyps, 1, self.keep, self.iterations - 1)
         i = int(np.argmax(scores))
         return T[i], float(scores[i])
 

@@ -152,6 +152,14 @@ class Registrar:
         T = self.est.refine(obs, obj, T, self.settings.iterations if iterations is None else iterations)
         return T, self.est.score(obs, obj, T)
 
+    def refine_rounds(self, obs: Observation, obj: int, T: np.ndarray, first: int, keep: int,
+                      iterations: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Hypotheses T (N, 4, 4) refined ``first`` times and scored; the ``keep`` best-scored refined
+        ``iterations`` (default the settings') more times and scored again -> (T (keep, 4, 4), scores (keep,))."""
+        T, scores = self.refine_score(obs, obj, T, first)
+        best = np.argsort(-scores)[:keep]
+        return self.refine_score(obs, obj, T[best], iterations)
+
     def area_ratio(self, obs: Observation, obj: int, T: np.ndarray) -> float:
         """Rendered silhouette area of pose T over the mask's area (> 1: the object is drawn too close)."""
         return float(self.est.silhouettes(obs, obj, T[None]).area[0]) / mask_stats(obs.mask).area
@@ -230,12 +238,11 @@ class Registrar:
         at the depth their rendered area implies until z moves < tol (module doc)."""
         s = self.settings
         R = self.grid(obj)
-        T, scores = self.refine_score(obs, obj, poses_on_ray(R, mask_stats(obs.mask).centre,
-                                                             self.area_depths(obs, obj, R), obs.K), s.first_iterations)
-        keep = np.argsort(-scores)[: s.keep]
-        T, scores = self.refine_score(obs, obj, T[keep])
+        T, scores = self.refine_rounds(obs, obj, poses_on_ray(R, mask_stats(obs.mask).centre,
+                                                              self.area_depths(obs, obj, R), obs.K),
+                                       s.first_iterations, s.keep)
         reg = self.depth_rounds(obs, obj, T, scores, s.max_rounds)
-        reg.hypotheses += len(keep) + len(self.grid(obj))
+        reg.hypotheses += len(T) + len(self.grid(obj))
         reg.pool = T
         return reg
 

@@ -10,6 +10,7 @@ import pytest
 from rgbtrack.geometry.rotations import rotation_grid
 from rgbtrack.infer.estimator import Observation
 from rgbtrack.infer.recovery import Recovery
+from rgbtrack.infer.register import Registrar
 
 TARGET = np.array([0.05, -0.02, 0.6])  # where the fake refiner pulls every hypothesis
 
@@ -25,6 +26,8 @@ class _FakeRegistrar:
 
     def grid(self, obj):
         return rotation_grid()
+
+    refine_rounds = Registrar.refine_rounds  # the mechanism under test, on the fake's refine_score
 
     def refine_score(self, obs, obj, T, iterations):
         self.calls.append((len(T), iterations))
