@@ -58,6 +58,8 @@ track:              # rgbtrack.infer.tracker.TrackSettings (the mode files chang
   recovery_hypotheses: 40   # around the filter's prediction (the paper: 20)
   recovery_iterations: 2    # the refiner's iterations on each (the paper: 1) ...
   recovery_keep: 8          # ... all of them the first, the best-scored this many the others (null: all)
+  reject_after: 3       # this many recoveries in a row failing the contour-energy test: the 2D tracker is told its
+                        # mask is not the object (the learned one then detects elsewhere; 0: never)
   score_frames: false   # also score each tracked pose (one more network pass per frame)
   theta1_ref: estimate  # theta1 from the refined pose's projected centre (the paper) or the filter's "prediction"
   max_coast_frames: 5
@@ -122,6 +124,7 @@ mask_tracker:       # rgbtrack.infer.mask_tracker.make_mask_tracker
     sure: 0.8           # ... less confident than this; a more confident detection elsewhere replaces it. A detection
                         # with no prior must be this confident to be the object come back; what a detection finds
                         # beside a mask this confident is remembered as a distractor (LearnedMaskTracker)
+    reject_frames: 30   # a mask the pose tracker rejected (track.reject_after) is not the object for this many frames
   checkpoint: null  # sam2: the weights file (e.g. sam2.1_hiera_small.pt)
   model_cfg: null   # sam2: its config in the sam2 package (e.g. configs/sam2.1/sam2.1_hiera_s.yaml)
   overrides: []     # sam2: Hydra overrides of that config, faster on a CPU: "mask_tracker.overrides=['++model.image_size=512']"

@@ -179,6 +179,12 @@ class MaskTracker(ABC):
             prior = _check_mask(prior, self._shape, "prior")
         return self._step(rgb, prior)
 
+    def reject(self, mask: np.ndarray) -> None:
+        """The pose tracker could not fit the object to ``mask`` (H, W) bool, this tracker's last mask, in
+        several frames: it is something else. A tracker that can tell objects apart stops following it; the
+        colour and sam2 trackers cannot, and keep it."""
+        del mask  # nothing to change
+
     @abstractmethod
     def _init(self, rgb: np.ndarray, mask: np.ndarray) -> None:
         """init with checked inputs: rgb (H, W, 3) uint8, mask (H, W) bool, not empty."""
@@ -528,19 +534,25 @@ class LearnedMaskTracker(MaskTracker):
     detection mostly inside them is not taken for the object (a second copy of the object, or a ball of its
     colours, while the object itself is hidden); nor does a tracked mask grow onto them.
 
+    Rejected masks: a mask the pose tracker could not fit the object to (``reject``) is something the
+    segmenter took for the object at a confidence the distractor memory does not catch (part of a cup of the
+    object's colours while the object was hidden). It is dropped, the next frame detects in the whole frame,
+    and detections mostly inside it are not taken for the object for ``reject_frames`` frames.
+
     Args:
         segmenter: the bundle's Segmenter; channel: the object's output channel (``Segmenter.channel``).
-        min_area, min_confidence, keep_fraction, redetect_every, sure: see above.
+        min_area, min_confidence, keep_fraction, redetect_every, sure, reject_frames: see above.
     """
 
     def __init__(self, segmenter, channel: int = 0, min_area: int = 40, min_confidence: float = 0.5,
-                 keep_fraction: float = 0.2, redetect_every: int = 5, sure: float = 0.8):
+                 keep_fraction: float = 0.2, redetect_every: int = 5, sure: float = 0.8, reject_frames: int = 30):
         if not 0 <= channel < len(segmenter.names):
             raise MaskTrackerError(f"segmenter channel {channel}: it has {len(segmenter.names)}")
         self.segmenter, self.channel = segmenter, int(channel)
         self.min_area, self.min_confidence = int(min_area), float(min_confidence)
         self.keep_fraction = float(keep_fraction)
         self.redetect_every, self.sure = max(1, int(redetect_every)), float(sure)
+        self.reject_frames = int(reject_frames)
 
     def _mask(self, prob: np.ndarray, exclude: _Regions | None = None,
               followed: bool = False) -> tuple[np.ndarray, float]:
@@ -583,10 +595,26 @@ class LearnedMaskTracker(MaskTracker):
         self._frame = 0
         self._views: collections.deque = collections.deque(maxlen=_DISTRACTOR_VIEWS)
         self._distractors = None
+        self._rejected: list[tuple[int, np.ndarray]] = []  # (frame, mask) the pose tracker could not fit
         self.confidence, self.detected = 1.0, False
+
+    def reject(self, mask: np.ndarray) -> None:
+        if mask is not None and mask.any():
+            self._rejected.append((self._frame, mask))
+        self._last = None
+        self._update_exclusion()
+
+    def _update_exclusion(self) -> None:
+        """The regions detections are not taken from: the distractor views and the unexpired rejected masks."""
+        self._rejected = [(f, m) for f, m in self._rejected if self._frame - f < self.reject_frames]
+        seen = np.logical_or.reduce([*self._views, *(m for _, m in self._rejected)]) if (
+            self._views or self._rejected) else None
+        self._distractors = _regions(seen) if seen is not None and seen.any() else None  # labelled once
 
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
         self._frame += 1
+        if self._rejected and self._frame - self._rejected[0][0] >= self.reject_frames:
+            self._update_exclusion()
         mask, conf, detected = np.zeros(rgb.shape[:2], bool), 0.0, False
         if self._last is not None:
             mask, conf = self._mask(self.segmenter.track(rgb, self._last, self.channel), self._distractors,
@@ -617,8 +645,7 @@ class LearnedMaskTracker(MaskTracker):
         touching = np.bincount(labels[near], minlength=n) > 0
         touching[0] = True  # the background
         self._views.append(~touching[labels])
-        seen = np.logical_or.reduce(self._views)
-        self._distractors = _regions(seen) if seen.any() else None  # labelled once, read every frame
+        self._update_exclusion()
 
 
 def _import(module: str, what: str, package: str, install: str):

@@ -12,7 +12,9 @@ Per frame and object (``ObjectTracker``; ``MultiTracker.step`` runs one frame fo
    the contour energy (``rgbtrack.infer.state``); the filter fuses the pose and the mask-area depth
    (``rgbtrack.infer.depth_cue``);
 4. LOST reports the filter's prediction; RECOVERING re-registers around it (``rgbtrack.infer.recovery``)
-   and accepts the result only if it passes the same tests.
+   and accepts the result only if it passes the same tests. A mask on which ``reject_after`` recoveries
+   in a row fail the contour-energy test is one the object's model cannot explain: the 2D tracker is told
+   (``MaskTracker.reject``), and the learned one looks elsewhere.
 
 Poses in and out are T_cam_obj of the user's mesh frame in metres (``ObjectModel`` recentres meshes; the
 tracker undoes it); inside, poses are of the centred mesh.
@@ -60,6 +62,7 @@ class TrackSettings(Configurable):
     recovery_hypotheses: int
     recovery_iterations: int
     recovery_keep: int | None
+    reject_after: int
     score_frames: bool
     theta1_ref: str
     max_coast_frames: int
@@ -83,6 +86,8 @@ class TrackSettings(Configurable):
                 raise ValueError(f"track {key} must be > 0, got {getattr(self, key)}")
         if not 0 < self.energy_rate <= 1:
             raise ValueError(f"track energy_rate must be in (0, 1], got {self.energy_rate}")
+        if self.reject_after < 0:
+            raise ValueError(f"track reject_after must be >= 0, got {self.reject_after}")
         if self.rotation_check_every < 0:
             raise ValueError(f"track rotation_check_every must be >= 0, got {self.rotation_check_every}")
 
@@ -196,6 +201,7 @@ class ObjectTracker:
         self._coasting = 0  # frames in a row reported from the filter alone
         self._histograms: ColorHistograms | None = None  # the contour step's colours of this sequence
         self._energy: float | None = None  # the contour energy's running level while tracking
+        self._failed = 0  # recoveries in a row whose pose failed the contour-energy test
         if self.depth_cue is not None:
             self.depth_cue.reset()
         self.frame = 0
@@ -424,12 +430,23 @@ class ObjectTracker:
             judged, energy = rec.T, rec.energy
             state = self.sm.after_recovery(check)
             timer("recovery", t)
+            # A recovered pose whose contour finds no support in the image (the energy test) is one the mask
+            # cannot be explained by; one that fails only the mask tests may be the object under an occluder
+            # or merged with a neighbour.
+            unexplained = state != TrackState.TRACKING and "contour_energy" in check.reasons
+            self._failed = self._failed + 1 if unexplained else 0
+            if self.settings.reject_after and self._failed >= self.settings.reject_after:
+                # the object's model fits this mask in no pose: the 2D tracker follows something else
+                self.mask_tracker.reject(self.last_mask)
+                self._failed = 0
             if state == TrackState.TRACKING:
                 T_out, predicted = rec.T, False
                 self.kf.reset(rec.T)
                 self._energy = rec.energy
                 if self.depth_cue is not None:
                     self.depth_cue.rebase(ms, render_area, self.frame)
+        if state == TrackState.LOST:
+            self._failed = 0  # failures in a row on one mask, not across a stretch without one
         if predicted:
             self._coast(T_pred)
         else:

@@ -105,6 +105,41 @@ def test_a_second_box_seen_while_the_box_is_followed_is_not_taken_for_it_behind_
     assert np.mean(ious) > 0.75 and len(refind) == 1 and refind[0] is not None and refind[0] <= 2, (ious, refind)
 
 
+def test_a_rejected_mask_is_not_followed_and_the_box_is_found_instead(estimator, box_object, box_seq, box_data):
+    """Started on the pasted copy of the box (a mask the pose tracker could not fit, say), the tracker follows
+    the copy; once told (``reject``) it detects in the whole frame, leaves the copy out while the rejection
+    lasts, and finds the box; when it expires the copy can be taken again."""
+    m0 = box_seq.mask(0)
+    (y0, x0), (y1, x1) = np.argwhere(m0).min(0), np.argwhere(m0).max(0) + 1
+    crop, shape = box_seq.rgb(0)[y0:y1, x0:x1], m0[y0:y1, x0:x1]
+    copy = np.zeros(m0.shape, bool)
+    copy[10:10 + shape.shape[0], 10:10 + shape.shape[1]] = shape
+
+    def frame(i):
+        rgb = box_seq.rgb(i).copy()
+        rgb[copy] = crop[shape]
+        return rgb
+
+    def rejecting_the_copy():
+        t = _tracker(estimator, box_object)
+        t.reject_frames = 4
+        t.init(frame(0), copy)
+        mask = t.step(frame(1))
+        assert mask_iou(mask, copy) > 0.5  # without the rejection it follows the copy
+        t.reject(mask)
+        return t
+
+    tracker = rejecting_the_copy()
+    for i in (2, 3, 4):
+        mask = tracker.step(frame(i))
+        assert not (mask & copy).any() and mask_iou(mask, _gt(box_data, i)) > 0.5, i
+    hidden = [i for i in range(1, len(box_seq)) if _gt(box_data, i).sum() < 40]
+    tracker = rejecting_the_copy()
+    taken = [(tracker.step(frame(i)) & copy).any() for i in hidden[:5]]
+    # frames 2-4 of the tracker: rejected; from its frame 5 the copy is the best there is
+    assert taken[:3] == [False] * 3 and any(taken[3:]), taken
+
+
 def _bundle_without_segmenter(tmp_path):
     entries = load_bundle(SHIPPED_BUNDLE)
     entries.pop("segmenter", None)

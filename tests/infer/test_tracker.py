@@ -15,6 +15,7 @@ from rgbtrack.geometry.pose_error import adds
 from rgbtrack.infer.build import build_tracker
 from rgbtrack.infer.depth_cue import AreaDepthCue
 from rgbtrack.infer.estimator import MaskStats, Observation, PoseEstimator, mask_stats
+from rgbtrack.infer.mask_tracker import MaskTracker
 from rgbtrack.infer.register import Registrar, Registration
 from rgbtrack.infer.state import TrackState
 from rgbtrack.infer.tracker import MultiTracker, ObjectTracker, TrackSettings
@@ -161,6 +162,43 @@ def test_recovery_starts_around_the_prediction_at_the_masks_centre(estimator, bo
     assert np.allclose(hyps[0, :3, :3], T_pred[:3, :3]) and np.allclose(hyps[:, 2, 3], 0.4)
     T, _ = tr.recovery.recover(Observation(box_seq.rgb(i), box_seq.K, mask=mask), 0, T_pred)
     assert _adds_user(T, None, box_object, None, G=G) < 0.5 * _adds_user(T_pred, None, box_object, None, G=G)
+
+
+class _Scripted(MaskTracker):
+    """A 2D tracker that reports the masks it is given, at confidence 0.95, and records rejections."""
+
+    def __init__(self, masks):
+        self.masks, self.rejected, self.confidence = list(masks), [], 0.95
+
+    def _init(self, rgb, mask):
+        pass
+
+    def _step(self, rgb, prior):
+        return self.masks.pop(0)
+
+    def reject(self, mask):
+        self.rejected.append(mask)
+
+
+def test_a_mask_no_recovery_can_fit_is_rejected_to_the_2d_tracker(estimator, box_data, box_seq,
+                                                                  first_registration):
+    """After the box is tracked, the 2D tracker confidently reports a small disc where there is nothing: every
+    recovered pose fails the contour-energy test, and each track.reject_after failures in a row the 2D
+    tracker is told the disc is not the object; a frame without a mask starts the count again."""
+    disc = np.zeros(box_seq.rgb(0).shape[:2], bool)
+    disc[20:30, 20:30] = True
+    masks = [_gt_mask(box_data, i) for i in (1, 2)] + [disc] * 4 + [np.zeros_like(disc)] + [disc] * 3
+    tr = _tracker(estimator, box_seq, first_registration, "contour.use=true", "track.recovery_hypotheses=4",
+                  "track.recovery_iterations=1")
+    tr.mask_tracker = _Scripted(masks)
+    tr.register(box_seq.rgb(0), box_seq.mask(0))
+    results = [tr.track(box_seq.rgb(i)) for i in range(1, 11)]
+    states = [r.state for r in results]
+    assert states[:2] == [TrackState.TRACKING] * 2 and states[6] == TrackState.LOST, states
+    assert TrackState.TRACKING not in states[2:], states
+    assert all("contour_energy" in r.check.reasons for r in results[2:6]), [r.check.reasons for r in results]
+    assert tr.settings.reject_after == 3 and len(tr.mask_tracker.rejected) == 2  # after frames 5 and 10
+    assert all(m is disc for m in tr.mask_tracker.rejected)
 
 
 def _gt_mask(box_data, i):

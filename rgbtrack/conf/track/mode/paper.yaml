@@ -1,7 +1,7 @@
 # @package _global_
 # RGBTrack as written (paper sections 4-5): Algorithm 1's binary search, the refiner every frame from the
 # last pose, recovery from the filter's rotation and depth, no mask-area depth, a plain constant-velocity
-# filter with isotropic noise, one refiner iteration and 20 recovery hypotheses. The contour and feature steps
+# filter with isotropic noise, one refiner iteration and 20 recovery hypotheses, no rejected masks. The contour and feature steps
 # stay on unless turned off, with the contour energy's earlier threshold (the paper has none).
 mode: paper
 register:
@@ -11,6 +11,7 @@ track:
   iterations: 1
   recovery_hypotheses: 20
   recovery_iterations: 1
+  reject_after: 0
   refiner: always
   area_depth: false
   coast_z_damping: 1.0
