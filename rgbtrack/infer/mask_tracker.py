@@ -607,8 +607,8 @@ class LearnedMaskTracker(MaskTracker):
     def _update_exclusion(self) -> None:
         """The regions detections are not taken from: the distractor views and the unexpired rejected masks."""
         self._rejected = [(f, m) for f, m in self._rejected if self._frame - f < self.reject_frames]
-        seen = np.logical_or.reduce([*self._views, *(m for _, m in self._rejected)]) if (
-            self._views or self._rejected) else None
+        regions = [*self._views, *(m for _, m in self._rejected)]
+        seen = np.logical_or.reduce(regions) if regions else None
         self._distractors = _regions(seen) if seen is not None and seen.any() else None  # labelled once
 
     def _step(self, rgb: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
