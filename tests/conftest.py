@@ -40,9 +40,14 @@ def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -
 
 @pytest.fixture(scope="session", autouse=True)
 def _template_cache(tmp_path_factory):
-    """Template banks cached in the session's temp folder (shared by its CLI runs), not in ~/.cache."""
+    """Template banks cached in the run's temp folder, not in ~/.cache: shared by its CLI runs and, under
+    pytest -n, by all the workers (each bank is built once a run, not once a worker; files are replaced
+    atomically, so two workers building one bank at once both read a whole file)."""
+    base = tmp_path_factory.getbasetemp()
+    cache = base.parent / "template_cache" if os.environ.get("PYTEST_XDIST_WORKER") else base / "template_cache"
+    cache.mkdir(exist_ok=True)
     patch = pytest.MonkeyPatch()
-    patch.setenv(USER_CACHE_ENV, str(tmp_path_factory.mktemp("cache")))
+    patch.setenv(USER_CACHE_ENV, str(cache))
     yield
     patch.undo()
 

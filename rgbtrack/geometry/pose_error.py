@@ -191,5 +191,5 @@ def vsd_render(
     """
     H, W = np.shape(depth_test)
     T = make_T(np.stack([R_est, R_gt]).astype(np.float64), np.stack([t_est, t_gt]).astype(np.float64).reshape(2, 3))
-    depth_est, depth_gt = renderer.render_poses(mesh_id, T, K, W, H).depth
+    depth_est, depth_gt = renderer.render_poses(mesh_id, T, K, W, H, rgb=False).depth
     return vsd(depth_est, depth_gt, depth_test, K, delta, taus, diameter, normalized_by_diameter, cost_type)

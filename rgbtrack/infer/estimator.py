@@ -212,7 +212,7 @@ class PoseEstimator:
         Ks = np.broadcast_to(obs.K, (n, 3, 3))
         boxes = box_3d(Ks, T[:, :3, 3], self.objects[obj].radius * 1.05)
         A = crop_window(boxes, (S, S))
-        ren = self.renderer.render_poses(obj, T, crop_K(obs.K, A), S, S)
+        ren = self.renderer.render_poses(obj, T, crop_K(obs.K, A), S, S, rgb=False)
         crop = ren.depth > 0
         # Crop pixels whose image position falls outside the frame are not comparable with a mask.
         H, W = obs.hw

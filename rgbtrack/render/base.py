@@ -151,6 +151,7 @@ class Renderer(ABC):
         height: int,
         lights: list[Light] | None = None,
         ambient: np.ndarray | None = None,
+        rgb: bool = True,
     ) -> RenderOutput:
         """Render one mesh alone at B poses (e.g. pose hypotheses into crop windows).
 
@@ -159,9 +160,11 @@ class Renderer(ABC):
             T_cam_obj: (B, 4, 4) poses in the camera frame.
             K: (B, 3, 3) or (3, 3) intrinsics (a crop's K renders straight into the crop).
             width, height: output size.
+            rgb: False for silhouettes and depth alone (no colour is read back: the bank's 2562 views and
+                the tracker's silhouettes render faster).
 
         Returns:
-            RenderOutput with instance = 1 on the object.
+            RenderOutput with instance = 1 on the object; rgb None when not asked for.
         """
         T_cam_obj = np.asarray(T_cam_obj, np.float64).reshape(-1, 4, 4)
         Ks = np.broadcast_to(np.asarray(K, np.float64), (len(T_cam_obj), 3, 3))
@@ -178,8 +181,8 @@ class Renderer(ABC):
                 ambient=np.full(3, 0.4) if ambient is None else ambient,
             )
             self._check_state(state)
-            rgb, depth = self._draw(state, None, True)
-            rgbs.append(rgb)
+            colour, depth = self._draw(state, None, rgb)
+            rgbs.append(colour)
             depths.append(depth)
         depth = np.stack(depths)
-        return RenderOutput(rgb=np.stack(rgbs), depth=depth, instance=(depth > 0).astype(np.int16))
+        return RenderOutput(rgb=np.stack(rgbs) if rgb else None, depth=depth, instance=(depth > 0).astype(np.int16))

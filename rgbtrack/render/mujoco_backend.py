@@ -16,7 +16,6 @@ import mujoco
 import numpy as np
 import trimesh
 from PIL import Image
-from scipy.spatial.transform import Rotation
 
 import rgbtrack.render.egl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from rgbtrack.render.base import MAX_LIGHTS, T_GL_CV, Renderer, gl_frustum
@@ -178,7 +177,8 @@ class MujocoRenderer(Renderer):
             raise ValueError(f"image {W}x{H} is larger than the renderer's max_size {self.max_size}")
         T_gl = T_GL_CV @ state.T_cam_mesh
         d.mocap_pos[:] = T_gl[:, :3, 3]
-        d.mocap_quat[:] = Rotation.from_matrix(T_gl[:, :3, :3]).as_quat(scalar_first=True)
+        for q, R in zip(d.mocap_quat, T_gl[:, :3, :3], strict=True):  # (w, x, y, z); scipy costs 0.4 ms a frame
+            mujoco.mju_mat2Quat(q, R.reshape(-1))
         visible = state.visible.copy() if only is None else np.arange(len(self.meshes)) == only
         m.geom_group[:] = np.where(visible, 0, HIDDEN_GROUP)
         m.geom_rgba[:] = self._default_rgba if state.rgba is None else state.rgba

@@ -105,11 +105,12 @@ def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int
     R_all = view_rotation(dirs)
     for b in range(0, V, batch):
         T = make_T(R_all[b: b + batch], np.broadcast_to([0.0, 0.0, z0], (len(R_all[b: b + batch]), 3)))
-        depths = renderer.render_poses(mesh_id, T, K, size, size).depth
+        depths = renderer.render_poses(mesh_id, T, K, size, size, rgb=False).depth
         for j, depth in enumerate(depths):
             v, R = b + j, R_all[b + j]
             mask = depth > 0
-            contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            mask8 = mask.astype(np.uint8)
+            contours, _ = cv2.findContours(mask8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             contours = [c_[:, 0, :] for c_ in contours if len(c_) >= 8]
             if not contours:
                 raise ValueError(f"mesh {mesh_id}: no silhouette from view {v}")
@@ -127,9 +128,9 @@ def build_contour_model(renderer, mesh_id: int, radius: float, subdivisions: int
             points[v] = (p_cam - T[j, :3, 3]) @ R  # R^T (p - t), row-wise
             normals[v] = np.concatenate([n2, np.zeros((len(n2), 1))], 1) @ R
             loop[v] = ids
-            ys, xs = np.nonzero(mask)
-            area[v] = len(xs) * (z0 / f) ** 2
-            centroid[v] = (np.array([xs.mean(), ys.mean()]) - c) * z0 / f
+            mom = cv2.moments(mask8, binaryImage=True)  # pixel count and sums of x and y
+            area[v] = mom["m00"] * (z0 / f) ** 2
+            centroid[v] = (np.array([mom["m10"], mom["m01"]]) / mom["m00"] - c) * z0 / f
     return ContourModel(dirs=dirs, points=points, normals=normals, loop=loop, area=area, centroid=centroid)
 
 

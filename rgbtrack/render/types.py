@@ -63,7 +63,7 @@ class RenderOutput:
     """Renders of B frames.
 
     Attributes:
-        rgb: (B, H, W, 3) uint8.
+        rgb: (B, H, W, 3) uint8; None from ``render_poses(..., rgb=False)``.
         depth: (B, H, W) float32 metric z-depth, 0 where nothing was drawn.
         instance: (B, H, W) int16, k + 1 where mesh k is the visible surface (among the meshes asked
             for in ``mask_ids``; other meshes still occlude), 0 elsewhere.
@@ -71,7 +71,7 @@ class RenderOutput:
             were alone (occluders ignored); None when not asked for.
     """
 
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray
     instance: np.ndarray
     masks_full: np.ndarray | None = None

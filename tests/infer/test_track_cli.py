@@ -88,13 +88,17 @@ def test_track_reads_a_bop_scene(box_data, tmp_path):
 @pytest.fixture
 def broken_seq(box_data, tmp_path):
     """A copy of the sequence's first 3 frames to break."""
-    src = box_data / "sequences" / "000000"
-    dst = tmp_path / "seq"
+    return _first_frames(box_data / "sequences" / "000000", tmp_path / "seq", 3)
+
+
+def _first_frames(src, dst, n, subdirs=("rgb",)):
+    """A copy of demo folder ``src``'s first ``n`` frames (of each of ``subdirs``) at ``dst``."""
     shutil.copytree(src / "mesh", dst / "mesh")
     shutil.copytree(src / "masks", dst / "masks")
-    (dst / "rgb").mkdir()
-    for i in range(3):
-        shutil.copy(src / "rgb" / f"{i:06d}.png", dst / "rgb")
+    for sub in subdirs:
+        (dst / sub).mkdir()
+        for f in sorted((src / sub).iterdir())[:n]:
+            shutil.copy(f, dst / sub)
     shutil.copy(src / "cam_K.txt", dst)
     return dst
 
@@ -191,7 +195,8 @@ def test_sensitivity_probe_perturbs_only_frame_0_and_reports_where_runs_part(box
     from rgbtrack.data.io import read_image
     from tests.conftest import REPO
 
-    seq = box_data / "sequences" / "000000"
+    # the smooth start and the fast stretch: where two runs part is the probe's to find, not their length
+    seq = _first_frames(box_data / "sequences" / "000000", tmp_path / "000000", 14, ("rgb", "annotated_poses"))
     out = tmp_path / "sens"
     proc = subprocess.run([sys.executable, "scripts/track_sensitivity.py", f"seq={seq}", f"bundle={SHIPPED_BUNDLE}",
                            "n=1", f"out={out}", *FAST_REGISTER, "track.recovery=false"],  # two runs, cheaply

@@ -207,7 +207,7 @@ def outside_fraction(renderer, frame: SynthFrame, k: int) -> float:
     W, H = frame.state.width, frame.state.height
     A = np.array([[1 / 3, 0, W / 3], [0, 1 / 3, H / 3], [0, 0, 1]])  # full image -> middle third
     t = frame.target_ids[k]
-    sil = renderer.render_poses(t, frame.state.T_cam_mesh[t][None], A @ frame.state.K, W, H).instance[0] > 0
+    sil = renderer.render_poses(t, frame.state.T_cam_mesh[t][None], A @ frame.state.K, W, H, rgb=False).instance[0] > 0
     total = sil.sum()
     inside = sil[H // 3 : H // 3 + H // 3, W // 3 : W // 3 + W // 3].sum()
     return float(1 - inside / total) if total else 1.0
