@@ -3,7 +3,7 @@
 The raw loop renders exactly what gen_data rendered (same meshes, poses, lights; the same passes: rgb,
 depth, per-object masks) with no sampling, physics, compositing or writing. Last line: ``ratio X``.
 
-    python scripts/bench_gen_data.py [--n 1000] [--renderer mujoco|pyrender] [--scene default|small|near]
+    python scripts/bench_gen_data.py [n=1000] [renderer=mujoco|pyrender] [scene=default|small|near]
 
 The job is the one ``python -m rgbtrack.gen_data`` builds (conf/gen_data.yaml: the demo objects, the
 renderer group's backend and arguments, the scene group's ranges), written to a temporary folder.
@@ -11,14 +11,14 @@ renderer group's backend and arguments, the scene group's ranges), written to a 
 
 from __future__ import annotations
 
-import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from rgbtrack.cli import compose
+from rgbtrack.cli import compose, split_keys
 from rgbtrack.data.synth import job as gen
 from rgbtrack.gen_data import job_from_config
 
@@ -32,16 +32,15 @@ def raw_scene(renderer, look, frames) -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=1000)
-    ap.add_argument("--renderer", default="mujoco", help="conf/renderer group option")
-    ap.add_argument("--scene", default="default", help="conf/scene group option")
-    args = ap.parse_args()
+def main(argv: list[str]) -> None:
+    # renderer, scene: conf/renderer and conf/scene group options
+    args, rest = split_keys(argv, {"n": "1000", "renderer": "mujoco", "scene": "default"})
+    if rest:
+        raise SystemExit(f"bench_gen_data: unknown argument {rest[0]!r}\n{__doc__}")
     with tempfile.TemporaryDirectory() as tmp:
         job = job_from_config(compose("gen_data", [
-            f"n={args.n}", f"out={Path(tmp) / 'gen'}", "object_set=demo", f"renderer={args.renderer}",
-            f"scene={args.scene}", "workers=1", "progress=false"]))
+            f"n={int(args['n'])}", f"out={Path(tmp) / 'gen'}", "object_set=demo", f"renderer={args['renderer']}",
+            f"scene={args['scene']}", "workers=1", "progress=false"]))
         # gen_data's one-worker run, step by step as gen.run takes it, each scene followed by the raw loop
         # over the same scene: a machine whose speed drifts during the run (VMs do, by 20 %) then slows both
         t0 = time.perf_counter()
@@ -58,7 +57,7 @@ def main() -> None:
             t_raw += raw_scene(renderer, look, frames)
             passes += [1 + len(f.target_ids) for f in frames]
 
-    print(f"renderer {args.renderer}, {job.scene.width}x{job.scene.height}, {n_frames} images, "
+    print(f"renderer {args['renderer']}, {job.scene.width}x{job.scene.height}, {n_frames} images, "
           f"{np.mean(passes):.2f} render passes per image")
     print(f"gen_data  {n_frames / t_gen:7.1f} images/s  (start-up {t_start:.1f} s, sampling, physics, render, "
           f"write)")
@@ -67,4 +66,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -5,16 +5,18 @@ alone for masks) at 640x480, and single-object 160x160 crops as training does. P
 backend, with the scenes' shadows off and on (``scene.p_shadow`` decides how many scenes cast them); the
 default backend (conf/renderer) is the faster one.
 
-    python scripts/bench_render.py [--frames 150]
+    python scripts/bench_render.py [frames=150]
 """
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
+import sys
 import time
 
 import numpy as np
+
+from rgbtrack.cli import split_keys
 
 
 def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
@@ -58,16 +60,17 @@ def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
             "passes": float(np.mean([1 + len(f.target_ids) for f in frames]))}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=150)
-    args = ap.parse_args()
+def main(argv: list[str]) -> None:
+    args, rest = split_keys(argv, {"frames": "150"})
+    if rest:
+        raise SystemExit(f"bench_render: unknown argument {rest[0]!r}\n{__doc__}")
+    n_frames = int(args["frames"])
     ctx = mp.get_context("spawn")
     res = {}
     for backend in ("mujoco", "pyrender"):
         for shadows in (False, True):
             with ctx.Pool(1) as pool:
-                res[backend, shadows] = pool.apply(_bench, (backend, args.frames, shadows))
+                res[backend, shadows] = pool.apply(_bench, (backend, n_frames, shadows))
     for (b, sh), r in res.items():
         print(f"{b:9s} shadows {'on ' if sh else 'off'} scenes 640x480 ({r['passes']:.2f} passes/frame): "
               f"{r['scene_fps']:6.1f} frames/s   crops 160x160: {r['crop_fps']:6.1f} /s")
@@ -78,4 +81,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -9,12 +9,12 @@ symmetric (distinct coloured regions, stripes, big glyphs and arrows) so every r
 
 Deterministic (fixed seed). Run from the repository root:
 
-    python scripts/make_demo_objects.py
+    python scripts/make_demo_objects.py [out=DIR]   (default: the package's objects folder)
 """
 
 from __future__ import annotations
 
-import argparse
+import sys
 from pathlib import Path
 
 import cv2
@@ -22,6 +22,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from rgbtrack.cli import split_keys
 from rgbtrack.data.demo_layout import write_textured_obj
 
 TEX = 512  # texture atlas size, pixels
@@ -289,25 +290,22 @@ def check(mesh: trimesh.Trimesh, obj_path: Path) -> None:
         raise SystemExit(f"{obj_path.name}: reloads without its texture or with a different UV count")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--out", type=Path, default=OUT_DEFAULT, help="objects folder (default: the package's)"
-    )
-    args = parser.parse_args()
+def main(argv: list[str]) -> None:
+    args, rest = split_keys(argv, {"out": str(OUT_DEFAULT)})
+    if rest:
+        raise SystemExit(f"make_demo_objects: unknown argument {rest[0]!r}\n{__doc__}")
+    out = Path(args["out"])
     total = 0
     for name, make in MAKERS.items():
         mesh = make()
-        obj_path = write_textured_obj(args.out / name, mesh, name)
+        obj_path = write_textured_obj(out / name, mesh, name)
         check(mesh, obj_path)
         size = sum(p.stat().st_size for p in obj_path.parent.iterdir())
         total += size
         ext = mesh.extents
         print(f"{name}: {len(mesh.vertices)} vertices, extents {ext.round(4)} m, {size / 1024:.0f} KiB")
-    print(f"total {total / 1024:.0f} KiB in {args.out}")
+    print(f"total {total / 1024:.0f} KiB in {out}")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
