@@ -31,3 +31,12 @@ def split_keys(argv: list[str], defaults: dict[str, str]) -> tuple[dict[str, str
         else:
             rest.append(a)
     return args, rest
+
+
+def script_keys(argv: list[str], defaults: dict[str, str], prog: str, usage: str) -> dict[str, str]:
+    """``split_keys`` for a script that takes no config overrides: an unknown argument exits with one line
+    naming it, then ``usage``."""
+    args, rest = split_keys(argv, defaults)
+    if rest:
+        raise SystemExit(f"{prog}: unknown argument {rest[0]!r}\n{usage}")
+    return args

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbtrack.cli import compose, split_keys
+from rgbtrack.cli import compose, script_keys
 from rgbtrack.data.synth import job as gen
 from rgbtrack.gen_data import job_from_config
 
@@ -34,9 +34,7 @@ def raw_scene(renderer, look, frames) -> float:
 
 def main(argv: list[str]) -> None:
     # renderer, scene: conf/renderer and conf/scene group options
-    args, rest = split_keys(argv, {"n": "1000", "renderer": "mujoco", "scene": "default"})
-    if rest:
-        raise SystemExit(f"bench_gen_data: unknown argument {rest[0]!r}\n{__doc__}")
+    args = script_keys(argv, {"n": "1000", "renderer": "mujoco", "scene": "default"}, "bench_gen_data", __doc__)
     with tempfile.TemporaryDirectory() as tmp:
         job = job_from_config(compose("gen_data", [
             f"n={int(args['n'])}", f"out={Path(tmp) / 'gen'}", "object_set=demo", f"renderer={args['renderer']}",

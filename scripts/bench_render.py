@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from rgbtrack.cli import split_keys
+from rgbtrack.cli import script_keys
 
 
 def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
@@ -69,9 +69,7 @@ def _bench(backend: str, n_frames: int, shadows: bool) -> dict:
 
 
 def main(argv: list[str]) -> None:
-    args, rest = split_keys(argv, {"frames": "150"})
-    if rest:
-        raise SystemExit(f"bench_render: unknown argument {rest[0]!r}\n{__doc__}")
+    args = script_keys(argv, {"frames": "150"}, "bench_render", __doc__)
     n_frames = int(args["frames"])
     ctx = mp.get_context("spawn")
     res = {}

@@ -22,7 +22,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from rgbtrack.cli import split_keys
+from rgbtrack.cli import script_keys
 from rgbtrack.data.demo_layout import write_textured_obj
 
 TEX = 512  # texture atlas size, pixels
@@ -291,9 +291,7 @@ def check(mesh: trimesh.Trimesh, obj_path: Path) -> None:
 
 
 def main(argv: list[str]) -> None:
-    args, rest = split_keys(argv, {"out": str(OUT_DEFAULT)})
-    if rest:
-        raise SystemExit(f"make_demo_objects: unknown argument {rest[0]!r}\n{__doc__}")
+    args = script_keys(argv, {"out": str(OUT_DEFAULT)}, "make_demo_objects", __doc__)
     out = Path(args["out"])
     total = 0
     for name, make in MAKERS.items():

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from rgbtrack.cli import compose, split_keys
+from rgbtrack.cli import compose, script_keys
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import read_gen_manifest
 from rgbtrack.data.objects import load_dataset_objects
@@ -68,13 +68,10 @@ from rgbtrack.train.tasks import ValFrame, load_val_frames, pose_error_table, po
 
 
 def _args(argv: list[str]) -> dict:
-    args, rest = split_keys(argv, {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
-                                   "grid_depth": "registered", "out": "", "start": "bundle", "n_heldout": "200",
-                                   "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0",
-                                   "features": "0", "bundle": "", "data": ""})
-    if rest:
-        raise SystemExit(f"train_results: unknown argument {rest[0]!r}\n{__doc__}")
-    return args
+    return script_keys(argv, {"n_refine": "100", "n_score": "40", "iterations": "3", "register_iterations": "2",
+                              "grid_depth": "registered", "out": "", "start": "bundle", "n_heldout": "200",
+                              "heldout": "", "sets": ",".join(EVAL_SETS), "other_renderer": "", "contour": "0",
+                              "features": "0", "bundle": "", "data": ""}, "train_results", __doc__)
 
 
 def _untrained(entry, seed: int = 0) -> torch.nn.Module:
