@@ -3,6 +3,10 @@ generated sequences shared by the test modules."""
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import io
+import logging
 import os
 import subprocess
 import sys
@@ -36,6 +40,39 @@ def run_cli(module: str, *args: str, timeout: float = 300, check: bool = True) -
     if check and proc.returncode != 0:
         raise AssertionError(f"rgbtrack.{module} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc
+
+
+def refused(module: str, *args: str) -> str:
+    """What ``python -m rgbtrack.<module> args...`` prints to stderr when it refuses its input: asserts it
+    exits non-zero without a traceback. Its ``main`` runs in this process: a refusal comes before any work,
+    and a fresh process would spend 5-12 s importing torch and the renderers to print one line."""
+    mod = importlib.import_module(f"rgbtrack.{module}")
+    main = getattr(mod, "main", None) or importlib.import_module(f"rgbtrack.{module}.__main__").main
+    root = logging.getLogger()
+    handlers, level, cwd, argv = root.handlers[:], root.level, Path.cwd(), sys.argv
+    full_error = os.environ.pop("HYDRA_FULL_ERROR", None)  # "1" would make Hydra raise instead of report
+    stderr = io.StringIO()
+    code = 0
+    try:
+        os.chdir(REPO)
+        sys.argv = [f"rgbtrack.{module}", *args]
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(stderr):
+            main()  # Hydra reports its own errors and exits; the entry points exit with one line
+    except SystemExit as e:
+        code = e.code
+        if isinstance(code, str):  # sys.exit("message"): what the interpreter would print
+            stderr.write(code + "\n")
+    finally:
+        os.chdir(cwd)
+        sys.argv = argv
+        if full_error is not None:
+            os.environ["HYDRA_FULL_ERROR"] = full_error
+        root.handlers[:] = handlers  # Hydra configured logging for its run
+        root.setLevel(level)
+    text = stderr.getvalue()
+    assert code not in (0, None), f"rgbtrack.{module} {' '.join(args)} ran instead of refusing:\n{text[-2000:]}"
+    assert "Traceback" not in text, text[-2000:]
+    return text
 
 
 @pytest.fixture(scope="session", autouse=True)

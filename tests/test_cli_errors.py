@@ -14,7 +14,7 @@ import pytest
 
 from rgbtrack.cli import SHIPPED_BUNDLE, builtin_object
 from rgbtrack.models.bundle import load_bundle, save_bundle
-from tests.conftest import REPO, run_cli
+from tests.conftest import REPO, refused, run_cli
 
 
 def _error_line(proc: subprocess.CompletedProcess) -> str:
@@ -23,33 +23,37 @@ def _error_line(proc: subprocess.CompletedProcess) -> str:
     return proc.stderr.strip().splitlines()[-1]
 
 
+def _last_line(stderr: str) -> str:
+    return stderr.strip().splitlines()[-1]
+
+
 def test_a_value_of_the_wrong_type_names_its_key(tmp_path):
+    # once as a user runs it, in a fresh process: the exit's one line is what the interpreter prints
     line = _error_line(run_cli("gen_data", "n=abc", f"out={tmp_path}", check=False))
     assert line == "gen_data: error: n: expected an integer, got 'abc'"
-    line = _error_line(run_cli("gen_data", "n=2", "scene.width=wide", f"out={tmp_path}", check=False))
+    line = _last_line(refused("gen_data", "n=2", "scene.width=wide", f"out={tmp_path}"))
     assert line == "gen_data: error: scene.width: expected an integer, got 'wide'"
-    line = _error_line(run_cli("track", f"bundle={SHIPPED_BUNDLE}", f"out={tmp_path / 'out'}", check=False))
+    line = _last_line(refused("track", f"bundle={SHIPPED_BUNDLE}", f"out={tmp_path / 'out'}"))
     assert line == "track: error: seq: required, give seq=VALUE"
 
 
 @pytest.mark.slow
 def test_an_unknown_renderer_is_one_line(tmp_path):
-    line = _error_line(run_cli("train", f"data={tmp_path}", "renderer.backend=foo", check=False))
+    line = _last_line(refused("train", f"data={tmp_path}", "renderer.backend=foo"))
     assert line.startswith("train: error: ") and "foo" in line
     # a missing data folder is named before anything is built
-    line = _error_line(run_cli("train", f"data={tmp_path / 'none'}", check=False))
+    line = _last_line(refused("train", f"data={tmp_path / 'none'}"))
     assert line.startswith("train: error: ") and "none: data folder not found" in line
     # renderer=foo is a config group Hydra itself refuses, listing the choices (its own short message)
-    proc = run_cli("train", f"data={tmp_path}", "renderer=foo", check=False)
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr
-    assert "renderer/foo" in proc.stderr and "pyrender" in proc.stderr
+    stderr = refused("train", f"data={tmp_path}", "renderer=foo")
+    assert "renderer/foo" in stderr and "pyrender" in stderr
 
 
 @pytest.mark.slow
 def test_an_image_named_like_a_mesh(tmp_path):
     fake = tmp_path / "object.obj"
     shutil.copy(builtin_object("box").with_suffix(".png"), fake)
-    line = _error_line(run_cli("gen_data", "n=2", f"objects=[{fake}]", f"out={tmp_path / 'o'}", check=False))
+    line = _last_line(refused("gen_data", "n=2", f"objects=[{fake}]", f"out={tmp_path / 'o'}"))
     assert line == f"gen_data: error: {fake}: not a mesh, the file is a PNG image"
 
 
@@ -62,8 +66,7 @@ def test_bundle_may_be_a_run_folder(tmp_path):
     assert set(load_bundle(run_dir, require=("refiner",))) == {"refiner"}
     seq, out = tmp_path / "seq", tmp_path / "out"
     seq.mkdir()
-    proc = run_cli("track", f"seq={seq}", f"bundle={run_dir}", f"out={out}", check=False)
-    line = _error_line(proc)
+    line = _last_line(refused("track", f"seq={seq}", f"bundle={run_dir}", f"out={out}"))
     assert "rgb folder missing" in line or "intrinsics missing" in line or "neither a demo folder" in line
     from rgbtrack.infer.estimator import PoseEstimator
 

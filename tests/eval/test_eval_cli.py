@@ -11,7 +11,7 @@ import pytest
 from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import LayoutError, TrackOutput, read_pose, write_pose
 from rgbtrack.eval.sequences import find_methods, frames_to_recover, occlusion_runs
-from tests.conftest import run_cli
+from tests.conftest import refused, run_cli
 
 SHIFT_M = 0.0105  # off the 1 mm AUC grid, under 0.1 x the box's 114 mm diameter
 DROPPED = (3, 4, 5)  # frames without a pose file
@@ -168,10 +168,9 @@ def test_single_output_folder_and_one_method_layout(gen, pred, tmp_path):
 
 
 def _fails(tmp_path, *args) -> str:
-    proc = run_cli("eval", *args, f"out={tmp_path / 'o'}", "plots=false", check=False)
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("eval: error: "), proc.stderr
+    stderr = refused("eval", *args, f"out={tmp_path / 'o'}", "plots=false")
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("eval: error: "), stderr
     return lines[0]
 
 

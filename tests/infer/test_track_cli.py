@@ -14,14 +14,18 @@ from rgbtrack.data.bop import BopDataset
 from rgbtrack.data.layouts import TrackOutput, read_pose
 from rgbtrack.errors import RgbtrackError
 from rgbtrack.infer.pipeline import run
-from tests.conftest import FAST_REGISTER, run_cli
+from tests.conftest import FAST_REGISTER, refused, run_cli
 
 
-def _track(seq, out, *extra, check=True):
+def _track_args(seq, out, *extra) -> list[str]:
     args = {"seq": seq, "bundle": SHIPPED_BUNDLE, "out": out, "units": "m", "progress": "false",
             **dict(a.split("=", 1) for a in FAST_REGISTER)}
     args.update(a.split("=", 1) for a in extra)
-    return run_cli("track", *(f"{k}={v}" for k, v in args.items()), check=check)
+    return [f"{k}={v}" for k, v in args.items()]
+
+
+def _track(seq, out, *extra):
+    return run_cli("track", *_track_args(seq, out, *extra))
 
 
 @pytest.mark.slow
@@ -104,11 +108,7 @@ def _first_frames(src, dst, n, subdirs=("rgb",)):
 
 
 def _error(seq, tmp_path, *extra):
-    proc = _track(seq, tmp_path / "o", *extra, check=False)
-    assert proc.returncode != 0
-    lines = proc.stderr.strip().splitlines()
-    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    return lines[-1]
+    return refused("track", *_track_args(seq, tmp_path / "o", *extra)).strip().splitlines()[-1]
 
 
 def _run_error(seq, tmp_path, *extra) -> str:

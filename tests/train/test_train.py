@@ -29,7 +29,7 @@ from rgbtrack.train.build import task_from_config
 from rgbtrack.train.loop import Hardware, Hook, LoopSettings, Trainer, init_distributed
 from rgbtrack.train.samples import load_cache
 from rgbtrack.train.tasks import make_batch
-from tests.conftest import REPO, compose_config, run_cli
+from tests.conftest import REPO, compose_config, refused, run_cli
 
 TINY = ["size.width=0.125", "size.crop_size=64", "cache.per_instance=1", "cache.val_instances=4",
         "progress=false", "train.val_every=1000", "train.image_every=1000", "train.log_every=1", "train.warmup_steps=5"]
@@ -276,23 +276,19 @@ def test_cli_resumes_a_run_and_refuses_a_run_of_another_kind(tiny_data, tmp_path
     proc = run_cli("train", "train.max_steps=5", *args)
     assert "resumed at step 3" in proc.stderr and "no checkpoint" not in proc.stderr
     assert load_bundle(out / "bundle.pt")["refiner"].provenance["steps"] == 5
-    bad = run_cli("train", "model=scorer", "train.max_steps=2", *args, check=False)
-    assert bad.returncode != 0 and "holds a refiner run" in bad.stderr and "Traceback" not in bad.stderr
+    assert "holds a refiner run" in refused("train", "model=scorer", "train.max_steps=2", *args)
     (out / "checkpoints" / "last.pt").write_bytes(b"\0" * 100)
-    bad = run_cli("train", "train.max_steps=9", *args, check=False)
-    assert bad.returncode != 0 and "not a checkpoint this version loads" in bad.stderr and "Traceback" not in bad.stderr
+    assert "not a checkpoint this version loads" in refused("train", "train.max_steps=9", *args)
 
 
 @pytest.mark.slow
 def test_missing_data_is_one_line_error(tmp_path):
-    bad = run_cli("train", f"data={tmp_path / 'nope'}", f"out={tmp_path / 'r'}", check=False)
-    assert bad.returncode != 0 and "data folder not found" in bad.stderr and "Traceback" not in bad.stderr
+    assert "data folder not found" in refused("train", f"data={tmp_path / 'nope'}", f"out={tmp_path / 'r'}")
 
 
 @pytest.mark.slow
 def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
-    bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'r'}", "model.loss.norm=huber", check=False)
-    assert bad.returncode != 0 and "model.loss.norm" in bad.stderr and "Traceback" not in bad.stderr
+    assert "model.loss.norm" in refused("train", f"data={tiny_data}", f"out={tmp_path / 'r'}", "model.loss.norm=huber")
 
 
 def test_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
@@ -310,9 +306,8 @@ def test_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
     assert 0 < distinct <= 16 and entry.provenance["uses_per_pair"] == pytest.approx(16 / distinct)
     for bad_key, says in (("model.loss.kind=points", "model.loss.kind"), ("+model.validity=true", "model.validity"),
                           ("+model.fusion=early", "model.fusion"), ("model.head=mlp", "model.head")):
-        bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key, check=False)
-        assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
-        assert "cache" not in bad.stderr  # refused before any work
+        stderr = refused("train", f"data={tiny_data}", f"out={tmp_path / 'b'}", bad_key)
+        assert says in stderr and "cache" not in stderr  # refused before any work
 
 
 def test_init_starts_a_run_from_another_runs_weights(tiny_data, tmp_path):
@@ -327,12 +322,11 @@ def test_init_starts_a_run_from_another_runs_weights(tiny_data, tmp_path):
     assert b.provenance["init"] == str(first)
     weights = [k for k in a.state_dict if k.endswith("weight")]
     assert weights and all(torch.equal(a.state_dict[k], b.state_dict[k]) for k in weights)
-    bad = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'bad'}", f"init={first}", "size.width=0.25",
-                  "train.max_steps=1", *TINY[1:], check=False)
-    assert bad.returncode != 0 and "init=" in bad.stderr and "network" in bad.stderr and "Traceback" not in bad.stderr
-    missing = run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'm'}", f"init={tmp_path / 'none.pt'}",
-                      "train.max_steps=1", *TINY, check=False)
-    assert missing.returncode != 0 and "not found" in missing.stderr and "Traceback" not in missing.stderr
+    bad = refused("train", f"data={tiny_data}", f"out={tmp_path / 'bad'}", f"init={first}", "size.width=0.25",
+                  "train.max_steps=1", *TINY[1:])
+    assert "init=" in bad and "network" in bad
+    assert "not found" in refused("train", f"data={tiny_data}", f"out={tmp_path / 'm'}", f"init={tmp_path / 'none.pt'}",
+                                  "train.max_steps=1", *TINY)
 
 
 @pytest.mark.parametrize("source", ["grid", "templates"])
@@ -359,9 +353,8 @@ def test_scorer_trains_on_groups_its_refiner_refined(tiny_runs, tiny_data, tmp_p
     assert np.array_equal(cache["label"], (rot < 10.0) & (dt < 0.25))
     assert (dt > 0.0).all()  # refined at a trial depth, never the truth's translation
     for args, says in (([], "model.refiner"), ([f"model.refiner={tmp_path / 'none'}"], "not found")):
-        bad = run_cli("train", *grid, *args, f"data={tiny_data}", f"out={tmp_path / 'b'}", *TINY, check=False)
-        assert bad.returncode != 0 and says in bad.stderr and "Traceback" not in bad.stderr
-        assert "cache" not in bad.stderr  # refused before any work
+        stderr = refused("train", *grid, *args, f"data={tiny_data}", f"out={tmp_path / 'b'}", *TINY)
+        assert says in stderr and "cache" not in stderr  # refused before any work
 
 
 @pytest.mark.slow
@@ -407,10 +400,8 @@ def test_every_model_and_size_config_builds_its_network(kind, size, lo, hi):
 @pytest.mark.slow
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error shown without a GPU")
 def test_gpu_trainer_without_gpu_is_one_line_error(tiny_data, tmp_path):
-    bad = run_cli("train", "trainer=gpu", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)
-    assert bad.returncode != 0 and "no GPU" in bad.stderr and "Traceback" not in bad.stderr
-    bad = run_cli("train", "trainer=ddp", f"data={tiny_data}", f"out={tmp_path / 'r'}", check=False)
-    assert bad.returncode != 0 and "torchrun" in bad.stderr and "Traceback" not in bad.stderr
+    assert "no GPU" in refused("train", "trainer=gpu", f"data={tiny_data}", f"out={tmp_path / 'r'}")
+    assert "torchrun" in refused("train", "trainer=ddp", f"data={tiny_data}", f"out={tmp_path / 'r'}")
 
 
 @pytest.mark.parametrize("capability, expected", [("AVX512", "bf16"), ("AVX2", "fp32"), ("DEFAULT", "fp32")])
@@ -444,9 +435,8 @@ def test_fresh_caches_every_few_steps_render_new_pairs_of_the_same_instances(tin
     np.testing.assert_array_equal(first["ids"], third["ids"])  # the same instances...
     np.testing.assert_array_equal(first["T_gt"], third["T_gt"])
     assert not np.allclose(first["T_hyp"], third["T_hyp"])  # ...at other hypotheses
-    bad = run_cli("train", "model=segmenter", f"data={tiny_data}", f"out={tmp_path / 's'}", "cache.refresh_every=2",
-                  check=False)
-    assert bad.returncode != 0 and "cache.refresh_every" in bad.stderr and "Traceback" not in bad.stderr
+    assert "cache.refresh_every" in refused("train", "model=segmenter", f"data={tiny_data}", f"out={tmp_path / 's'}",
+                                            "cache.refresh_every=2")
 
 
 def test_the_shipped_bundles_training_config_still_builds_its_tasks():

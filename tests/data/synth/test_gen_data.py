@@ -18,7 +18,7 @@ from rgbtrack.data.synth.job import run
 from rgbtrack.data.synth.scenes import SceneConfig
 from rgbtrack.errors import ConfigError
 from rgbtrack.gen_data import job_from_config
-from tests.conftest import REPO, compose_config, run_cli
+from tests.conftest import REPO, compose_config, refused, run_cli
 
 
 def _digest(root):
@@ -129,9 +129,7 @@ def test_sequence_mode_is_hard_and_in_demo_layout(small_gen, tmp_path):
     ],
 )
 def test_bad_input_one_line_error(tmp_path, args, message):
-    proc = run_cli("gen_data", f"out={tmp_path / 'o'}", "progress=false", *args, check=False)
-    assert proc.returncode != 0
-    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert message in refused("gen_data", f"out={tmp_path / 'o'}", "progress=false", *args)
     assert not (tmp_path / "o" / "train_pbr").exists()
 
 
@@ -141,12 +139,11 @@ def test_mm_mesh_declared_as_m_and_unwritable_out(tmp_path):
 
     mesh = tmp_path / "big.ply"
     trimesh.creation.box((100, 60, 40)).export(mesh)
-    proc = run_cli("gen_data", f"out={tmp_path / 'o'}", f"objects=[{mesh}]", "units=m", check=False)
-    assert proc.returncode != 0 and "set units=mm" in proc.stderr.splitlines()[-1]
+    stderr = refused("gen_data", f"out={tmp_path / 'o'}", f"objects=[{mesh}]", "units=m")
+    assert "set units=mm" in stderr.splitlines()[-1]
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    proc = run_cli("gen_data", f"out={blocker / 'sub'}", "n=5", check=False)
-    assert proc.returncode != 0 and "not writable" in proc.stderr.splitlines()[-1]
+    assert "not writable" in refused("gen_data", f"out={blocker / 'sub'}", "n=5").splitlines()[-1]
 
 
 @pytest.mark.parametrize("option", ["default", "near", "small"])
