@@ -8,7 +8,7 @@ from rgbtrack.config import compose  # noqa: F401  (scripts compose configs thro
 from rgbtrack.errors import RgbtrackError
 
 ASSET_OBJECTS = Path(__file__).resolve().parent / "assets" / "objects"
-# The box bundle made by scripts/train_box.sh (the documented CPU recipe), for the demo and the tests.
+# The shipped box bundle (docs/training.md#the-shipped-bundle says how it was trained), for the demo and the tests.
 SHIPPED_BUNDLE = Path(__file__).resolve().parent / "assets" / "bundles" / "box_cpu.pt"
 
 

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The end-to-end demo on the shipped box, about 20 minutes on 2 cores: gen_data -> train (size=cpu,
-# short schedules) -> track generated sequences (overlay video) -> eval, printing the tables.
+# The end-to-end demo on the shipped box: gen_data -> train the flow-head refiner, the scorer and the segmenter
+# (size=cpu, short schedules) -> track generated sequences (overlay video) -> eval, printing the tables. Its
+# stages' times on each CPU kind: docs/results.md#the-demo-scriptsdemosh. Rerun after an interruption: data
+# generation and training resume where they stopped.
 # Held-out protocol (rgbtrack/eval/heldout.py): the training data is gen_data's seed 0, like the shipped
 # bundle's, so both are evaluated on one sequence of the new pool (seed 1000, same renderer) and one of the
 # other renderer (the same seed-1000 scenes drawn by pyrender with MSAA and shadows); neither shares a seed with any training data.
@@ -11,7 +13,7 @@ PY=${PY:-.venv/bin/python}
 DATA=${DATA:-data/demo}
 RUNS=${RUNS:-runs/demo}
 IMAGES=${IMAGES:-2000}
-REFINER_STEPS=${REFINER_STEPS:-4000}
+REFINER_STEPS=${REFINER_STEPS:-3000}
 SCORER_STEPS=${SCORER_STEPS:-1500}
 SEGMENTER_STEPS=${SEGMENTER_STEPS:-2000}
 OTHER_RENDERER=${OTHER_RENDERER:-pyrender_hq}
@@ -19,7 +21,7 @@ SHIPPED=rgbtrack/assets/bundles/box_cpu.pt
 
 start=$(date +%s)
 "$PY" -m rgbtrack.gen_data n="$IMAGES" out="$DATA/train" object_set=box scene=near workers=2 seed=0
-"$PY" -m rgbtrack.train model=refiner data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
+"$PY" -m rgbtrack.train model=refiner model.head=flow data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
 "$PY" -m rgbtrack.train model=scorer data="$DATA/train" out="$RUNS/scorer" train.max_steps="$SCORER_STEPS" \
   train.batch_size=24
 "$PY" -m rgbtrack.train model=segmenter data="$DATA/train" out="$RUNS/segmenter" train.max_steps="$SEGMENTER_STEPS" \
