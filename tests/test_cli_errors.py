@@ -17,14 +17,14 @@ from rgbtrack.models.bundle import load_bundle, save_bundle
 from tests.conftest import REPO, refused, run_cli
 
 
+def _last_line(stderr: str) -> str:
+    return stderr.strip().splitlines()[-1]
+
+
 def _error_line(proc: subprocess.CompletedProcess) -> str:
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    return proc.stderr.strip().splitlines()[-1]
-
-
-def _last_line(stderr: str) -> str:
-    return stderr.strip().splitlines()[-1]
+    return _last_line(proc.stderr)
 
 
 def test_a_value_of_the_wrong_type_names_its_key(tmp_path):
