@@ -21,7 +21,7 @@ SHIPPED=rgbtrack/assets/bundles/box_cpu.pt
 
 start=$(date +%s)
 "$PY" -m rgbtrack.gen_data n="$IMAGES" out="$DATA/train" object_set=box scene=near workers=2 seed=0
-"$PY" -m rgbtrack.train model=refiner model.head=flow data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
+"$PY" -m rgbtrack.train model=refiner data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
 "$PY" -m rgbtrack.train model=scorer data="$DATA/train" out="$RUNS/scorer" train.max_steps="$SCORER_STEPS" \
   train.batch_size=24
 "$PY" -m rgbtrack.train model=segmenter data="$DATA/train" out="$RUNS/segmenter" train.max_steps="$SEGMENTER_STEPS" \

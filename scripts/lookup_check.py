@@ -7,7 +7,7 @@ hypothesis pose) to the answer, not a comparison. Both runs use the config's aug
 crop and none of the observed one (noise needs none). Prints each run's loss over the last 10 % of the
 steps and their ratio (noise / real; well above 1: the observed crop is used).
 
-    python scripts/lookup_check.py data=data/box [steps=300] [any train override, e.g. model.head=flow]
+    python scripts/lookup_check.py data=data/box [steps=300] [any train override, e.g. model.head=regression]
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ EXTRA=${EXTRA:-}
 
 start=$(date +%s)
 "$PY" -m rgbtrack.gen_data n="$IMAGES" out="$DATA" object_set=box scene=near workers=2
-"$PY" -m rgbtrack.train model=refiner model.head=flow data="$DATA" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS" $EXTRA
+"$PY" -m rgbtrack.train model=refiner data="$DATA" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS" $EXTRA
 "$PY" -m rgbtrack.train model=scorer data="$DATA" out="$RUNS/scorer" train.max_steps="$SCORER_STEPS" \
   train.batch_size=24 $EXTRA
 "$PY" -m rgbtrack.train model=segmenter data="$DATA" out="$RUNS/segmenter" train.max_steps="$SEGMENTER_STEPS" \

@@ -92,7 +92,7 @@ def task_from_config(cfg: DictConfig, objects=None, refiner=None):
         head = str(m.get("head", "regression"))  # an older bundle's config has none: regression
         if head not in REFINER_HEADS:
             raise ConfigError(f"model.head must be one of {list(REFINER_HEADS)}, got {head!r}")
-        if head == "flow":  # recorded only when not the default, so that earlier runs resume as they were
+        if head == "flow":  # recorded only for flow, so that regression runs and older bundles resume as they were
             net = {"head": "flow", **{k: v for k, v in net.items() if k != "heads"},
                    "corr_radius": value(m, "corr_radius", int)}
         else:

@@ -11,6 +11,7 @@ from rgbtrack.data.objects import load_object
 from rgbtrack.geometry.flow import pose_flow, pose_gauss_newton
 from rgbtrack.geometry.pose_error import add
 from rgbtrack.geometry.se3 import make_T
+from rgbtrack.models.bundle import load_bundle
 from rgbtrack.models.crops import crop_pairs
 from rgbtrack.models.inputs import pair_inputs
 from rgbtrack.models.predictors import pose_from_flow
@@ -92,10 +93,11 @@ def test_flow_targets_carry_the_render_onto_the_observed_silhouette_and_the_solv
 
 
 @pytest.mark.slow
-def test_the_flow_head_trains_from_the_cli_and_its_end_point_error_falls(tmp_path, tiny_data):
+def test_the_default_flow_head_trains_from_the_cli_and_its_end_point_error_falls(tmp_path, tiny_data):
     out = tmp_path / "flow"
-    run_cli("train", "model=refiner", "model.head=flow", f"data={tiny_data}", f"out={out}", "train.max_steps=40",
+    run_cli("train", "model=refiner", f"data={tiny_data}", f"out={out}", "train.max_steps=40",  # the default head
             "train.batch_size=8", "train.lr=2e-3", *TINY)
+    assert load_bundle(out / "bundle.pt", require=("refiner",))["refiner"].net["head"] == "flow"
     epe = _scalars(out, "train/epe_px")
     assert len(epe) == 40 and epe[-8:].mean() < 0.8 * epe[:8].mean(), epe
 

@@ -53,7 +53,13 @@ def _result(proc) -> dict:
 
 
 RUNS = {"refiner": (8, "train/loss"), "scorer": (12, "train/hinge")}
-MEMORISE_STEPS = 300  # enough for the tiny refiner to learn its ~30 pairs
+# The refiner runs here train the regression head (the paper's): at this size and length it learns to move
+# poses. The default flow head does not yet: after 40 steps it left held-out poses as they were (no confidence
+# reached its solve's 0.9), after 300 it moved its own training pairs away (ADD-S 29 mm from 8). Its pose gains
+# take the CPU schedule's thousands of steps (docs/training.md#the-flow-head-modelheadflow); test_flow_head.py
+# checks that its end-point error falls.
+REGRESSION = "model.head=regression"
+MEMORISE_STEPS = 300  # enough for the tiny regression refiner to learn its ~30 pairs
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +68,8 @@ def tiny_runs(tiny_data, tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     runs = {}
     for kind, (batch, _) in RUNS.items():
-        proc = run_cli("train", f"model={kind}", f"data={tiny_data}", f"out={root / kind}", "train.max_steps=40",
+        head = [REGRESSION] if kind == "refiner" else []
+        proc = run_cli("train", f"model={kind}", *head, f"data={tiny_data}", f"out={root / kind}", "train.max_steps=40",
                        f"train.batch_size={batch}", "train.lr=2e-3", *TINY)
         runs[kind] = (root / kind, _result(proc))
     return runs
@@ -106,13 +113,13 @@ def test_trained_refiner_beats_untrained_weights_on_held_out_frames(tiny_runs, t
 
 @pytest.mark.slow
 def test_trained_refiner_beats_doing_nothing_on_the_pairs_it_learnt(tiny_data, tmp_path):
-    """A refiner that returns its input (or moves poses the wrong way) fails: trained long enough to learn
-    its few pairs, on those pairs re-rendered live as inference renders them, one iteration leaves under
+    """A (regression) refiner that returns its input (or moves poses the wrong way) fails: trained long enough
+    to learn its few pairs, on those pairs re-rendered live as inference renders them, one iteration leaves under
     0.8 of the start's ADD-S, with rotation and translation errors both smaller. Not asserted: iterations 2
     and 3, whose inputs the network never saw (it memorises its pairs: from 0.28 of the start after one
     iteration it went to 1.5 after three), and held-out frames, where no run this small beats the
     identity (docs/training.md)."""
-    run_cli("train", f"data={tiny_data}", f"out={tmp_path / 'r'}", f"train.max_steps={MEMORISE_STEPS}",
+    run_cli("train", REGRESSION, f"data={tiny_data}", f"out={tmp_path / 'r'}", f"train.max_steps={MEMORISE_STEPS}",
             "train.batch_size=8", "train.lr=2e-3", *TINY)
     entry = load_bundle(tmp_path / "r", require=("refiner",))["refiner"]
     spec = json.loads((tiny_data / "rgbtrack_cache" / entry.provenance["cache"] / "meta.json").read_text())["spec"]
@@ -292,11 +299,12 @@ def test_bad_loss_norm_is_one_line_error_before_any_work(tiny_data, tmp_path):
 
 
 def test_gaussian_starts_train_from_the_cli(tiny_data, tmp_path):
-    """MegaPose's Gaussian starts (model.hypotheses.distribution=gaussian) run end to end: the loss's two parts
-    are logged and the bundle records how much of the cache was seen. The removed options (point-matching
-    loss, validity channel, early fusion) and an unknown head are refused in one line, before any work."""
+    """The regression head (the paper's refiner) with MegaPose's Gaussian starts
+    (model.hypotheses.distribution=gaussian) runs end to end: the loss's two parts are logged and the bundle
+    records how much of the cache was seen. The removed options (point-matching loss, validity channel, early
+    fusion) and an unknown head are refused in one line, before any work."""
     out = tmp_path / "r"
-    run_cli("train", f"data={tiny_data}", f"out={out}",
+    run_cli("train", f"data={tiny_data}", f"out={out}", REGRESSION,
             "model.hypotheses.distribution=gaussian", "train.max_steps=4", "train.batch_size=4", *TINY)
     for part in ("trans", "rot"):
         assert len(_scalars(out, f"train/{part}")) == 4
