@@ -2,7 +2,7 @@
 kind: refiner
 head: flow                # flow: a flow field and its confidence at 1/4 of the crop, trained per pixel, the pose
                           # solved by Gauss-Newton (GenFlow, PFA); regression: the pose update regressed
-                          # (FoundationPose's, the paper's rows; measured worse: docs/training.md#the-flow-head-modelheadflow)
+                          # (FoundationPose's, the paper's rows; measured worse, docs/training.md)
 corr_radius: 4            # flow head: local correlation of the two crops' 1/4 features, this many map pixels around
 rot_rep: axis_angle       # axis_angle (bounded by tanh x rot_normalizer) or 6d
 rot_normalizer_deg: 20.0
