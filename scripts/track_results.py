@@ -43,7 +43,8 @@ from rgbtrack.infer.sources import open_input
 # "+contour" is the feature and contour steps with the contour energy as a loss test; "+on_demand" runs
 # the refiner only when the contour step falls behind. "rgbtrack" is the default: the pieces up to
 # "+contour" and the tracker's own additions (start from the prediction, mask-area depth, damped coasting,
-# an anisotropic filter).
+# an anisotropic filter, rejected masks, a smaller mask whose contour fits read as occlusion);
+# "symmetric_area" is the default with the paper's area test (the previous default).
 PAPER = ["mode=paper", "contour.use=false", "features.use=false", "mask_tracker.kind=color"]
 # name: (bundle: "regression" (the previous recipe's) or "" (the bundle= argument), untrained, overrides)
 RUNS = {
@@ -53,6 +54,7 @@ RUNS = {
     "+flow_refiner": ("", False, [*PAPER[:-1], "register.method=templates"]),
     "+contour": ("", False, ["mode=paper", "register.method=templates"]),
     "+on_demand": ("", False, ["mode=paper", "register.method=templates", "track.refiner=on_demand"]),
+    "symmetric_area": ("", False, ["thresholds.occluded_area=false"]),
     "rgbtrack": ("", False, []),
     "no_recovery": ("", False, ["mode=no_recovery"]),
     "untrained": ("", True, []),

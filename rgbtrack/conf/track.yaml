@@ -75,6 +75,7 @@ thresholds:         # rgbtrack.infer.state.LossThresholds
   theta2: 0.5
   max_energy: 0.45      # the contour energy above which a pose fails (tested where the contour step ran; null: not)
   min_confidence: 0.5   # a 2D tracker's mask less confident than this is no mask (the learned tracker reports one)
+  occluded_area: true   # a mask smaller than the render is partial occlusion while the contour energy passes (false = the paper)
 kalman:             # rgbtrack.infer.kalman.PoseKalman, per frame
   q_trans: 0.005
   q_rot: 0.03

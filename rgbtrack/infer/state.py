@@ -4,7 +4,9 @@ Each frame the tracker compares its pose with the observed object mask (``check_
 the mask must be large enough to say the object is visible, and when it is, the mask's centre must lie
 within ``theta1_px`` of the pose's projected centre, the mask area must match the rendered area up to a
 relative gap of ``theta2``, and the contour step's energy at the pose (how well its silhouette's edge
-sits where the image's colours change) must stay under ``max_energy``.
+sits where the image's colours change) must stay under ``max_energy``. With ``occluded_area`` a mask
+smaller than the rendered silhouette is read as partial occlusion while the energy passes: only a gap
+the contour also disowns fails.
 
 States and what the tracker does in each:
 
@@ -49,6 +51,9 @@ class LossThresholds(Configurable):
             contour step ran); None: not tested.
         min_confidence: the 2D tracker's confidence (``MaskTracker.confidence``, 0..1) below which its mask
             does not count as the object seen (only tested for trackers that report one).
+        occluded_area: a mask smaller than the rendered area fails the area test only where the contour
+            energy fails too (something in front hides part of an object whose edges still fit); false
+            (the paper): any gap over theta2 fails. Without a contour energy the gap always counts.
     Values: the ``thresholds`` node of conf/track.yaml (``LossThresholds.from_config()``).
     """
 
@@ -59,6 +64,7 @@ class LossThresholds(Configurable):
     theta2: float
     max_energy: float | None
     min_confidence: float
+    occluded_area: bool
 
     def __post_init__(self):
         for name in ("min_mask_area", "theta1_px", "theta2", "max_energy", "min_confidence"):
@@ -129,11 +135,13 @@ def check_frame(
     elif not confident:
         reasons = ("low_confidence",)
     else:
+        energy_fails = energy is not None and th.max_energy is not None and not energy <= th.max_energy
+        occluded = (th.occluded_area and render_area is not None and mask_area < float(render_area)
+                    and energy is not None and th.max_energy is not None and not energy_fails)
         failed = [
             ("center_jump", center_px is not None and center_px > th.theta1_px),
-            ("area_gap", area_gap is not None and area_gap > th.theta2),
-            ("contour_energy", energy is not None and th.max_energy is not None
-             and not energy <= th.max_energy),
+            ("area_gap", area_gap is not None and area_gap > th.theta2 and not occluded),
+            ("contour_energy", energy_fails),
         ]
         reasons = tuple(name for name, fail in failed if fail)
     return FrameCheck(mask_area, center_px, area_gap, energy, visible, visible and not reasons, reasons,

@@ -3,7 +3,8 @@ import pytest
 
 from rgbtrack.infer.state import FrameCheck, LossThresholds, TrackState, TrackStateMachine, check_frame
 
-TH = LossThresholds(min_mask_area=40, theta1_px=30.0, theta2=0.5, max_energy=0.4, min_confidence=0.5)  # explicit
+TH = LossThresholds(min_mask_area=40, theta1_px=30.0, theta2=0.5, max_energy=0.4, min_confidence=0.5,
+                    occluded_area=False)  # explicit: the paper's symmetric area test
 CENTER = np.array([320.0, 240.0])
 
 
@@ -63,6 +64,17 @@ def test_several_failures_are_all_reported_and_unknowns_are_skipped():
     assert check_frame(500, CENTER, None, 0.0, TH).reasons == ("area_gap",)
 
 
+def test_occluded_area_excuses_only_a_smaller_mask_whose_contour_fits():
+    th = LossThresholds(min_mask_area=40, theta1_px=30.0, theta2=0.5, max_energy=0.4, min_confidence=0.5,
+                        occluded_area=True)
+    assert _check(mask_area=100, energy=0.3, th=th).ok  # a fifth of the silhouette seen: partly occluded
+    assert _check(mask_area=100, energy=0.3).reasons == ("area_gap",)  # the paper's test fails it
+    assert _check(mask_area=100, energy=0.5, th=th).reasons == ("area_gap", "contour_energy")
+    assert _check(mask_area=1000, energy=0.3, th=th).reasons == ("area_gap",)  # larger: never occlusion
+    assert _check(mask_area=100, th=th).reasons == ("area_gap",)  # no contour energy: the gap counts
+    assert check_frame(500, CENTER, CENTER, None, th, energy=0.3).ok  # no render: no area test
+
+
 def test_invisible_object_fails_only_on_visibility():
     check = _check(mask_area=10, center_offset=200.0, render_area=5000.0, energy=1.0)
     assert check.reasons == ("mask_small",)
@@ -71,7 +83,8 @@ def test_invisible_object_fails_only_on_visibility():
 
 
 def test_custom_thresholds_and_validation():
-    th = LossThresholds(min_mask_area=5, theta1_px=10.0, theta2=0.1, max_energy=None, min_confidence=0.5)
+    th = LossThresholds(min_mask_area=5, theta1_px=10.0, theta2=0.1, max_energy=None, min_confidence=0.5,
+                        occluded_area=False)
     assert _check(mask_area=5, render_area=5.0, th=th).ok
     assert _check(center_offset=11.0, th=th).reasons == ("center_jump",)
     assert _check(mask_area=560, th=th).reasons == ("area_gap",)

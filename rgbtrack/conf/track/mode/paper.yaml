@@ -1,8 +1,9 @@
 # @package _global_
 # RGBTrack as written (paper sections 4-5): Algorithm 1's binary search, the refiner every frame from the
 # last pose, recovery from the filter's rotation and depth, no mask-area depth, a plain constant-velocity
-# filter with isotropic noise, one refiner iteration and 20 recovery hypotheses, no rejected masks. The contour and feature steps
-# stay on unless turned off, with the contour energy's earlier threshold (the paper has none).
+# filter with isotropic noise, one refiner iteration and 20 recovery hypotheses, no rejected masks, the
+# symmetric area test. The contour and feature steps stay on unless turned off, with the contour energy's
+# earlier threshold (the paper has none).
 mode: paper
 register:
   method: binary_search
@@ -18,5 +19,6 @@ track:
   rotation_check_every: 0
 thresholds:
   max_energy: 0.55
+  occluded_area: false
 kalman:
   r_depth_rel: null
