@@ -6,7 +6,8 @@
 # Held-out protocol (rgbtrack/eval/heldout.py): the training data is gen_data's seed 0, like the shipped
 # bundle's, so both are evaluated on one sequence of the new pool (seed 1000, same renderer) and one of the
 # other renderer (the same seed-1000 scenes drawn by pyrender with MSAA and shadows); neither shares a seed with any training data.
-# Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, SEGMENTER_STEPS, DATA, RUNS, PY, OTHER_RENDERER.
+# Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, SEGMENTER_STEPS, DATA, RUNS, PY, OTHER_RENDERER,
+# PRECISION (the trainer's: auto = bf16 on AVX-512 / AMX CPUs, fp32 elsewhere; fp32 trains alike on every CPU kind).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -17,15 +18,17 @@ REFINER_STEPS=${REFINER_STEPS:-3000}
 SCORER_STEPS=${SCORER_STEPS:-1500}
 SEGMENTER_STEPS=${SEGMENTER_STEPS:-2000}
 OTHER_RENDERER=${OTHER_RENDERER:-pyrender_hq}
+PRECISION=${PRECISION:-auto}
 SHIPPED=rgbtrack/assets/bundles/box_cpu.pt
 
 start=$(date +%s)
 "$PY" -m rgbtrack.gen_data n="$IMAGES" out="$DATA/train" object_set=box scene=near workers=2 seed=0
-"$PY" -m rgbtrack.train model=refiner data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS"
+"$PY" -m rgbtrack.train model=refiner data="$DATA/train" out="$RUNS/refiner" train.max_steps="$REFINER_STEPS" \
+  trainer.precision="$PRECISION"
 "$PY" -m rgbtrack.train model=scorer data="$DATA/train" out="$RUNS/scorer" train.max_steps="$SCORER_STEPS" \
-  train.batch_size=24
+  train.batch_size=24 trainer.precision="$PRECISION"
 "$PY" -m rgbtrack.train model=segmenter data="$DATA/train" out="$RUNS/segmenter" train.max_steps="$SEGMENTER_STEPS" \
-  train.lr=1e-3
+  train.lr=1e-3 trainer.precision="$PRECISION"
 "$PY" -m rgbtrack.export refiner="$RUNS/refiner" scorer="$RUNS/scorer" segmenter="$RUNS/segmenter" \
   out="$RUNS/bundle.pt"
 # One sequence per held-out set, seeds from both bundles' training pools (refused if either shares one)
