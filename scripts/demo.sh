@@ -7,7 +7,7 @@
 # bundle's, so both are evaluated on one sequence of the new pool (seed 1000, same renderer) and one of the
 # other renderer (the same seed-1000 scenes drawn by pyrender with MSAA and shadows); neither shares a seed with any training data.
 # Override from the environment: IMAGES, REFINER_STEPS, SCORER_STEPS, SEGMENTER_STEPS, DATA, RUNS, PY, OTHER_RENDERER,
-# PRECISION (the trainer's: auto = bf16 on AVX-512 / AMX CPUs, fp32 elsewhere; fp32 trains alike on every CPU kind).
+# PRECISION (the three trainings': auto = bf16 on AVX-512 / AMX CPUs, fp32 elsewhere; or fp32 / bf16 everywhere).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}

@@ -135,9 +135,10 @@ def check_frame(
     elif not confident:
         reasons = ("low_confidence",)
     else:
-        energy_fails = energy is not None and th.max_energy is not None and not energy <= th.max_energy
-        occluded = (th.occluded_area and render_area is not None and mask_area < float(render_area)
-                    and energy is not None and th.max_energy is not None and not energy_fails)
+        energy_tested = energy is not None and th.max_energy is not None
+        energy_fails = energy_tested and not energy <= th.max_energy
+        occluded = (th.occluded_area and energy_tested and not energy_fails
+                    and render_area is not None and mask_area < float(render_area))
         failed = [
             ("center_jump", center_px is not None and center_px > th.theta1_px),
             ("area_gap", area_gap is not None and area_gap > th.theta2 and not occluded),
