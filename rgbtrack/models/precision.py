@@ -15,7 +15,7 @@ def resolve_precision(precision: str, device: str, key: str = "precision") -> st
     """``auto``: bf16 on CUDA GPUs that support it (else fp16), bf16 on AVX-512 CPUs, fp32 on other CPUs.
 
     On an AVX2-only CPU bf16 autocast is emulated: scripts/bench_train.py timed a RefineNet step at 8.1 s
-    against 0.87 s in fp32, while on an AVX-512 CPU bf16 was about 1.8x faster than fp32 (and the refiner's
+    against 0.87 s in fp32, while on AVX-512 CPUs bf16 was 1.0-1.8x faster than fp32 by machine (and the refiner's
     inference 2.5x faster on an AMX Xeon). ``key`` names the config key in the error.
     """
     if precision not in PRECISIONS:
