@@ -66,15 +66,17 @@ def crop_K(K, A):
 def warp_to_crop(image, A, out_size, mode="bilinear"):
     """Resample full images into crops; pixels outside the image become 0.
 
-    image: (B, C, H, W) torch, A: (B, 3, 3) from crop_window, out_size: (H_out, W_out),
-    mode: "bilinear" | "nearest" -> (B, C, H_out, W_out) with image's dtype. Integer/bool images
-    (masks, ids) are sampled in float32 and rounded back, exact for values below 2**24.
+    image: (B, C, H, W) torch, or (1, C, H, W): one image cut by all B windows; A: (B, 3, 3) from
+    crop_window, out_size: (H_out, W_out), mode: "bilinear" | "nearest" -> (B, C, H_out, W_out) with image's
+    dtype. Integer/bool images (masks, ids) are sampled in float32 and rounded back, exact for values below
+    2**24.
     """
     image = check_shape(image, ("B", "C", "H", "W"), "image")
-    A = check_shape(A, (image.shape[0], 3, 3), "A")
+    A = check_shape(A, (image.shape[0] if image.shape[0] > 1 else "B", 3, 3), "A")
     if mode not in ("bilinear", "nearest"):
         raise ValueError(f'mode must be "bilinear" or "nearest", got {mode!r}')
-    src = image if image.is_floating_point() else image.float()
+    # one image is converted once and shared by the windows (a view, not B copies)
+    src = (image if image.is_floating_point() else image.float()).expand(A.shape[0], -1, -1, -1)
     # align_corners=True makes kornia's normalised grid treat integer pixel coordinates as pixel centres,
     # which is the convention A is written in.
     out = kornia.geometry.transform.warp_perspective(

@@ -65,11 +65,11 @@ def crop_pairs(
     K_crop = crop_K(K, A)
     ren = renderer.render_poses(mesh_id, T_cam_obj, K_crop, size, size)
     A_t = torch.as_tensor(A, dtype=torch.float32)
-    img = torch.as_tensor(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].expand(n, -1, -1, -1)
+    img = torch.as_tensor(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
     rgb_B = warp_to_crop(img, A_t, (size, size)).permute(0, 2, 3, 1).numpy()
     depth_B = None
     if depth is not None:
-        d = torch.as_tensor(np.asarray(depth, np.float32))[None, None].expand(n, -1, -1, -1)
+        d = torch.as_tensor(np.asarray(depth, np.float32))[None, None]
         depth_B = warp_to_crop(d, A_t, (size, size), mode="nearest")[:, 0].numpy()
     return CropPairs(
         rgb_A=ren.rgb, depth_A=ren.depth.astype(np.float32), rgb_B=rgb_B, depth_B=depth_B,

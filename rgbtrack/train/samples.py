@@ -295,7 +295,7 @@ def crop_mask(mask: np.ndarray, K: np.ndarray, T_cam_obj: np.ndarray, radius: fl
     n = len(T_cam_obj)
     K = np.asarray(K, np.float64)
     A = crop_window(box_3d(np.broadcast_to(K, (n, 3, 3)), T_cam_obj[:, :3, 3], radius * crop_ratio), (size, size))
-    m = torch.as_tensor(np.ascontiguousarray(mask, np.uint8))[None, None].expand(n, -1, -1, -1)
+    m = torch.as_tensor(np.ascontiguousarray(mask, np.uint8))[None, None]
     return warp_to_crop(m, torch.as_tensor(A, dtype=torch.float32), (size, size), mode="nearest")[:, 0].numpy() > 0
 
 

@@ -83,6 +83,17 @@ def test_warp_aligned_box_reproduces_slice():
         torch.testing.assert_close(out[b], image[b, :, r0:r1, c0:c1], atol=1e-5, rtol=0)
 
 
+def test_warp_one_image_cut_by_many_windows_matches_the_image_repeated():
+    image = torch.randint(0, 256, (1, 3, 40, 50), generator=torch.Generator().manual_seed(3), dtype=torch.uint8)
+    box = torch.tensor([[3.2, 4.7, 30.1, 28.9], [-6.0, 10.5, 20.0, 44.0], [12.0, 1.0, 49.5, 39.5]])
+    A = crop_window(box, (16, 16))
+    shared = warp_to_crop(image, A, (16, 16))
+    repeated = warp_to_crop(image.repeat(3, 1, 1, 1), A, (16, 16))
+    assert shared.shape == (3, 3, 16, 16) and shared.dtype == torch.uint8
+    assert torch.equal(shared, repeated)
+    assert not torch.equal(shared[0], shared[1])  # each window its own crop
+
+
 def test_warp_half_resolution_is_2x2_average():
     image = torch.rand(1, 2, 16, 24, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     A = crop_window(torch.tensor([[-0.5, -0.5, 23.5, 15.5]], dtype=torch.float64), (8, 12))
